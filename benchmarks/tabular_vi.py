@@ -1,0 +1,213 @@
+"""Value iteration on large sparse gridworlds: policylab against pymdptoolbox and plain Python.
+
+    python benchmarks/tabular_vi.py                       # 10^4, 10^5, 10^6 states, slip 0.1
+    python benchmarks/tabular_vi.py --slip 0 --sizes 1e6  # deterministic moves only
+
+Each MDP is ``GridWorld.open_grid(n, n)``: n² states, 4 actions, goal in a corner, −1 per step,
+γ = 0.99, built vectorized (no ASCII parsing). Every solver gets the same P (A CSR (S, S)
+matrices) and R (S, A). Timings are the best of ``--repeat`` runs (robust to other load on the
+machine) of ``--sweeps`` Bellman sweeps; "to convergence" runs both libraries from V0 = 0 with
+the same stopping threshold ‖V_{k+1} − V_k‖ < tol(1−γ)/(2γ) (pymdptoolbox uses the span of
+V_{k+1} − V_k, which equals the sup norm here because every value only decreases).
+
+pymdptoolbox's constructor is bypassed where it does not scale: ``util.check`` densifies sparse
+matrices (S² memory) and ``ValueIteration._boundIter`` loops over states in Python; both are
+set-up steps, not sweeps, and are monkeypatched to no-ops (only for this benchmark).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from policylab.tabular import GridWorld, value_iteration
+from policylab.tabular import dp as _dp
+
+
+def best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
+    """(fastest wall time in seconds, last result) of ``repeat`` calls."""
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def per_sweep(run: Callable[[int], Any], sweeps: int, repeat: int) -> tuple[float, Any]:
+    """Marginal seconds per sweep, (t(2 + sweeps) − t(2)) / sweeps, so that fixed set-up costs
+    (allocation, the final greedy step, result conversion) cancel; and the longer run's result."""
+    t_short, _ = best_of(lambda: run(2), repeat)
+    t_long, out = best_of(lambda: run(2 + sweeps), repeat)
+    return max(t_long - t_short, 0.0) / sweeps, out
+
+
+def python_sweep(P_rows: list[Any], R: list[list[float]], gamma: float,
+                 V: list[float]) -> list[float]:
+    """One Bellman sweep as a plain Python loop over states, actions and stored entries."""
+    S, A = len(R), len(R[0])
+    out = [0.0] * S
+    for s in range(S):
+        best = -math.inf
+        for a in range(A):
+            idx, prob = P_rows[a][s]
+            q = R[s][a] + gamma * sum(p * V[j] for j, p in zip(idx, prob))
+            best = q if q > best else best
+        out[s] = best
+    return out
+
+
+def mdptoolbox_vi(mdp: Any, epsilon: float) -> Any:
+    """A pymdptoolbox ValueIteration on the MDP's P and R with the non-scaling set-up bypassed."""
+    import mdptoolbox.mdp as mtb
+
+    mtb._util.check = lambda P, R: None                 # would densify the sparse matrices
+    mtb.ValueIteration._boundIter = lambda self, eps: None   # Python loop over all states
+    P = [mdp.transition(a) for a in range(mdp.num_actions)]
+    vi = mtb.ValueIteration(P, np.asarray(mdp.R), mdp.gamma, epsilon=epsilon, max_iter=10**7)
+    return vi
+
+
+def run_mdptoolbox(mdp: Any, sweeps: int | None, epsilon: float) -> tuple[Any, int]:
+    vi = mdptoolbox_vi(mdp, epsilon)
+    if sweeps is not None:                              # exactly `sweeps` sweeps
+        vi.thresh, vi.max_iter = -1.0, sweeps
+    vi.run()
+    return np.asarray(vi.V), vi.iter
+
+
+def bench_size(size: float, args: argparse.Namespace, have_mtb: bool,
+               notes: list[str]) -> dict[str, Any]:
+    """One table row: build the n x n open grid and time every solver on it."""
+    n = max(2, round(math.sqrt(size)))
+    t0 = time.perf_counter()
+    world = GridWorld.open_grid(n, n, slip=args.slip, gamma=args.gamma)
+    build = time.perf_counter() - t0
+    mdp = world.mdp
+    S, K = mdp.num_states, args.sweeps
+    row: dict[str, Any] = {"S": S, "nnz": mdp.P_stacked.nnz, "build": build}
+
+    def ours_k(k: int) -> Any:
+        return value_iteration(mdp, tol=0.0, max_iter=k, strict=False)
+
+    row["ours"], ours = per_sweep(ours_k, K, args.repeat)
+    saved = _dp._CSR_MATVEC
+    _dp._CSR_MATVEC = None                           # the public-API path, for comparison
+    try:
+        row["public"], _ = per_sweep(ours_k, K, args.repeat)
+    finally:
+        _dp._CSR_MATVEC = saved
+
+    if have_mtb and S <= args.mdptoolbox_max:
+        row["mtb"], (V_m, _) = per_sweep(lambda k: run_mdptoolbox(mdp, k, args.tol / 2), K,
+                                         args.repeat)
+        row["agree"] = float(np.abs(V_m - ours.V).max())
+    elif have_mtb:
+        notes.append(f"pymdptoolbox skipped at S={S:,} (above --mdptoolbox-max)")
+
+    if S <= args.python_max:
+        P_rows = []
+        for a in range(mdp.num_actions):
+            Pa = mdp.transition(a)
+            P_rows.append([(Pa.indices[Pa.indptr[s]:Pa.indptr[s + 1]].tolist(),
+                            Pa.data[Pa.indptr[s]:Pa.indptr[s + 1]].tolist())
+                           for s in range(S)])
+        R = mdp.R.tolist()
+        V0 = [0.0] * S
+        t, _ = best_of(lambda: python_sweep(P_rows, R, mdp.gamma, V0), 1)
+        row["python"] = t
+
+    if S <= args.converge_max:
+        t, res = best_of(lambda: value_iteration(mdp, tol=args.tol), 1)
+        row["ours_total"], row["ours_iters"] = t, res.iterations
+        if have_mtb and S <= args.mdptoolbox_max:
+            t, (V_m, it) = best_of(lambda: run_mdptoolbox(mdp, None, args.tol / 2), 1)
+            row["mtb_total"], row["mtb_iters"] = t, it
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=float, nargs="+", default=[1e4, 1e5, 1e6],
+                    help="approximate state counts (rounded to n²)")
+    ap.add_argument("--slip", type=float, default=0.1, help="slip probability (default: 0.1)")
+    ap.add_argument("--gamma", type=float, default=0.99, help="discount (default: 0.99)")
+    ap.add_argument("--sweeps", type=int, default=20, help="sweeps per timing (default: 20)")
+    ap.add_argument("--repeat", type=int, default=3, help="timings to take the best of")
+    ap.add_argument("--tol", type=float, default=1e-4,
+                    help="tolerance of the to-convergence runs (default: 1e-4)")
+    ap.add_argument("--converge-max", type=float, default=1e5,
+                    help="run to convergence only up to this many states (default: 1e5)")
+    ap.add_argument("--mdptoolbox-max", type=float, default=1e6,
+                    help="skip pymdptoolbox above this many states (default: 1e6)")
+    ap.add_argument("--python-max", type=float, default=1e4,
+                    help="time the plain-Python loop up to this many states (default: 1e4)")
+    args = ap.parse_args(argv)
+    try:
+        import mdptoolbox.mdp  # noqa: F401
+        have_mtb = True
+    except ImportError:
+        have_mtb = False
+        print("pymdptoolbox is not installed (pip install pymdptoolbox): its columns are empty")
+
+    kernel = "scipy csr_matvec (y += A x, guarded)" if _dp._CSR_MATVEC else "public A @ x"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"value iteration on open gridworlds: 4 actions, slip={args.slip}, gamma={args.gamma}, "
+          f"best of {args.repeat}, marginal cost of {args.sweeps} sweeps; kernel: {kernel}; "
+          f"{os.cpu_count()} CPUs, load average {load:.1f}")
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    for size in args.sizes:
+        rows.append(bench_size(size, args, have_mtb, notes))
+
+    def ms(x: float | None) -> str:
+        return "—" if x is None else f"{x * 1e3:9.2f}"
+
+    def ratio(a: float | None, b: float | None) -> str:
+        return "—" if a is None or b is None else f"{a / b:6.1f}x"
+
+    print()
+    head = (f"{'states':>10} {'nnz':>11} {'build s':>8} {'ours ms':>9} {'public':>9} "
+            f"{'mdptbx ms':>9} {'mdptbx/ours':>11} {'python ms':>10} {'py/ours':>8} "
+            f"{'max|ΔV|':>8}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(f"{r['S']:>10,} {r['nnz']:>11,} {r['build']:>8.2f} {ms(r['ours'])} "
+              f"{ms(r['public'])} {ms(r.get('mtb'))} {ratio(r.get('mtb'), r['ours']):>11} "
+              f"{ms(r.get('python')):>10} {ratio(r.get('python'), r['ours']):>8} "
+              f"{r.get('agree', float('nan')):>8.1e}")
+    print("(per Bellman sweep; 'public' is policylab with the public scipy A @ x instead of the "
+          "in-place kernel; max|ΔV| compares the two libraries' V after the same sweeps)")
+    conv = [r for r in rows if "ours_total" in r]
+    if conv:
+        print()
+        print(f"to convergence, tol={args.tol} (same threshold for both):")
+        for r in conv:
+            line = (f"{r['S']:>10,} states: policylab {r['ours_iters']} sweeps in "
+                    f"{r['ours_total']:.2f} s")
+            if "mtb_total" in r:
+                line += (f"; pymdptoolbox {r['mtb_iters']} sweeps in {r['mtb_total']:.2f} s "
+                         f"({r['mtb_total'] / r['ours_total']:.1f}x)")
+            print(line)
+    for note in notes:
+        print(note)
+    goal = [r for r in rows if r["S"] >= 9 * 10**4 and r["S"] <= 11 * 10**4 and "mtb" in r]
+    big = [r for r in rows if r["S"] >= 10**6]
+    print()
+    if goal:
+        print(f"goal 1: >= 4x faster per sweep than pymdptoolbox at 1e5 states: "
+              f"{goal[0]['mtb'] / goal[0]['ours']:.1f}x")
+    if big:
+        print(f"goal 2: a 1e6-state sweep <= 20 ms: {big[0]['ours'] * 1e3:.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,39 @@
+"""policylab: the reinforcement-learning canon in one readable codebase.
+
+>>> import policylab as pl
+>>> agent = pl.train("ppo", "CartPole-v1", total_timesteps=100_000, seed=0)
+>>> returns = agent.evaluate(n_episodes=20, seed=123)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__version__ = "0.1.0"
+
+__all__ = ["Agent", "algorithms", "load", "tabular", "train", "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    # Lazy imports keep `import policylab` (and `policylab --help`) fast: torch loads on first use.
+    if name == "train":
+        from policylab.api import train
+
+        return train
+    if name == "load":
+        from policylab.agent import load
+
+        return load
+    if name == "Agent":
+        from policylab.agent import Agent
+
+        return Agent
+    if name == "algorithms":
+        from policylab.registry import algorithms
+
+        return algorithms
+    if name in ("tabular", "envs", "nn", "data", "optim", "algos", "blackbox", "bench"):
+        import importlib
+
+        return importlib.import_module(f"policylab.{name}")
+    raise AttributeError(f"module 'policylab' has no attribute {name!r}")

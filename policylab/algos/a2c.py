@@ -1,0 +1,164 @@
+"""A2C — synchronous advantage actor-critic (Mnih et al. 2016, arXiv:1602.01783).
+
+The synchronous variant of A3C (OpenAI Baselines, Stable-Baselines3): ``num_envs`` copies step
+together for ``num_steps`` steps, then one gradient step on the whole ``T × N`` batch. The
+critic's TD error drives the advantage (seed 001, slides 27–28):
+
+    δ_t = r_t + γ (1 − terminated_t) V(s_{t+1}) − V(s_t)
+    Â_t = Σ_{l≥0} (γλ)^l δ_{t+l}   (within the episode and the rollout; GAE, Schulman et al. 2016)
+
+λ = 1 (the default) gives A3C's n-step advantage Â_t = Σ_{k=t}^{T−1} γ^{k−t} r_k
++ γ^{T−t} V(s_T) − V(s_t); the critic regresses on V^targ_t = Â_t + V(s_t). The loss minimised is
+
+    L(θ) = −E[log π_θ(a_t|s_t) Â_t] + c_v E[(V_θ(s_t) − V^targ_t)²] − c_ent E[H[π_θ(·|s_t)]]
+
+with RMSprop (α = 0.99, ε = 1e-5) and gradient-norm clipping, as in Baselines / SB3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data import RolloutBuffer, collect, normalize
+from policylab.nn import ActorCritic
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 100_000
+    """Environment steps to train for, summed over all environment copies."""
+    learning_rate: float = 7e-4
+    """Optimizer step size (annealed linearly to 0 when anneal_lr)."""
+    anneal_lr: bool = False
+    """Decay the learning rate linearly to 0 over training."""
+    optimizer: str = "rmsprop"
+    """'rmsprop' (Mnih et al. 2016, Baselines, SB3) or 'adam'."""
+    rms_alpha: float = 0.99
+    """RMSprop smoothing constant α (optimizer='rmsprop')."""
+    eps: float = 1e-5
+    """Denominator ε of RMSprop / Adam."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 5
+    """Steps per copy per update (the n of n-step returns)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    gae_lambda: float = 1.0
+    """GAE λ: 1 gives A3C's n-step advantage, 0 the one-step TD error."""
+    norm_adv: bool = False
+    """Standardize advantages over each batch."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient c_ent."""
+    vf_coef: float = 0.5
+    """Value-loss coefficient c_v."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor and critic MLPs."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    shared: bool = False
+    """One torso for actor and critic (A3C's network) instead of two MLPs."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "learning_rate", "num_envs", "num_steps", "eps", "max_grad_norm")
+        non_negative(self, "ent_coef", "vf_coef")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "gae_lambda", 0.0, 1.0)
+        in_range(self, "rms_alpha", 0.0, 1.0, hi_open=True)
+        one_of(self, "optimizer", ("rmsprop", "adam"))
+
+
+# ----------------------------------------------------------------------------- losses
+def policy_gradient_loss(logp: Tensor, adv: Tensor) -> Tensor:
+    """−E[log π_θ(a_t|s_t) Â_t] (Â held constant).  Shapes: (B,)."""
+    return -(logp * adv.detach()).mean()
+
+
+def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
+    """E[(V_θ(s_t) − V^targ_t)²] (mean squared TD target error; Baselines' ½ sits in vf_coef).
+
+    Shapes: (B,)."""
+    return ((value - v_target.detach()) ** 2).mean()
+
+
+def a2c_loss(logp: Tensor, adv: Tensor, value: Tensor, v_target: Tensor, entropy: Tensor,
+             vf_coef: float, ent_coef: float) -> tuple[Tensor, Tensor, Tensor]:
+    """L = pg_loss + c_v v_loss − c_ent E[H].  Returns (loss, pg_loss, v_loss).
+
+    Shapes: logp, adv, value, v_target, entropy (B,)."""
+    pg_loss = policy_gradient_loss(logp, adv)
+    v_loss = value_loss(value, v_target)
+    loss = pg_loss + vf_coef * v_loss - ent_coef * entropy.mean()
+    return loss, pg_loss, v_loss
+
+
+# ----------------------------------------------------------------------------- update
+def make_optimizer(cfg: Config, params: Iterable[torch.nn.Parameter]) -> torch.optim.Optimizer:
+    """RMSprop(α, ε) like Baselines/SB3, or Adam(ε)."""
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.learning_rate, eps=cfg.eps)
+    return torch.optim.RMSprop(params, lr=cfg.learning_rate, alpha=cfg.rms_alpha, eps=cfg.eps)
+
+
+def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
+           buf: RolloutBuffer) -> dict[str, float]:
+    """One gradient step on the whole rollout (``buf.adv``, ``buf.v_target`` filled)."""
+    b = buf.flat()
+    adv = normalize(b.adv) if cfg.norm_adv else b.adv
+    dist = policy.dist(b.obs)
+    logp = dist.log_prob(b.act)
+    entropy = dist.entropy()
+    loss, pg_loss, v_loss = a2c_loss(logp, adv, policy.value(b.obs), b.v_target, entropy,
+                                     cfg.vf_coef, cfg.ent_coef)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+    opt.step()
+    return {"pg_loss": pg_loss.item(), "v_loss": v_loss.item(),
+            "entropy": entropy.mean().item()}
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, shared=cfg.shared,
+                       log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    opt = make_optimizer(cfg, policy.parameters())
+    run.track(policy=policy, optimizer=opt)
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    obs = run.env.reset()
+    while not run.done:
+        if cfg.anneal_lr:
+            for g in opt.param_groups:
+                g["lr"] = cfg.learning_rate * (1.0 - run.progress)
+        policy.train()
+        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        buf.compute_gae(cfg.gamma, cfg.gae_lambda)  # Â (n-step when λ = 1), V^targ = Â + V
+        stats = update(cfg, policy, opt, buf)
+        yv, v = buf.v_target.flatten(), buf.value.flatten()
+        var_y = torch.var(yv)
+        stats["explained_variance"] = float(1 - torch.var(yv - v) / var_y) if var_y > 0 else np.nan
+        stats["learning_rate"] = opt.param_groups[0]["lr"]
+        run.log(**stats)
+    return policy
+
+
+register("a2c", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Mnih et al. 2016",
+         summary="synchronous advantage actor-critic, n-step/GAE returns, RMSprop")

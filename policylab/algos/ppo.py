@@ -1,0 +1,212 @@
+"""PPO — Proximal Policy Optimization (Schulman et al. 2017, arXiv:1707.06347).
+
+Each iteration collects ``num_steps × num_envs`` transitions with the current policy π_old,
+computes GAE(λ) advantages Â (Schulman et al. 2016), then takes ``update_epochs`` passes of
+minibatch Adam steps on one of the paper's two surrogate objectives:
+
+Clipped surrogate (§3), with r(θ) = π_θ(a|s) / π_old(a|s):
+
+    L^CLIP(θ) = E[ min( r(θ) Â, clip(r(θ), 1 − ε, 1 + ε) Â ) ]
+
+Adaptive KL penalty (§4): maximise E[ r(θ) Â ] − β KL[π_old ‖ π_θ]; after each iteration
+β ← β·2 if KL > 1.5 d_targ, β ← β/2 if KL < d_targ / 1.5.
+
+The loss minimised is  −L + c_v (V_θ(s) − V^targ)² − c_ent H[π_θ(·|s)]  (eq. 9).
+Options: value clipping, target-KL early stop, linear learning-rate (and clip-range) annealing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data import RolloutBuffer, collect
+from policylab.nn import ActorCritic
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 100_000
+    """Environment steps to train for, summed over all environment copies."""
+    learning_rate: float = 3e-4
+    """Adam step size (annealed linearly to 0 when anneal_lr)."""
+    anneal_lr: bool = True
+    """Decay the learning rate linearly to 0 over training."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 128
+    """Steps per copy per iteration (rollout length T)."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    gae_lambda: float = 0.95
+    """GAE λ: 0 gives the one-step TD error, 1 the Monte-Carlo return."""
+    num_minibatches: int = 4
+    """Minibatches per epoch; batch_size = num_envs·num_steps / num_minibatches."""
+    update_epochs: int = 10
+    """Passes over each rollout."""
+    loss: str = "clip"
+    """Surrogate: 'clip' (L^CLIP) or 'kl' (adaptive KL penalty)."""
+    clip_eps: float = 0.2
+    """Clip range ε of the probability ratio."""
+    anneal_clip: bool = False
+    """Decay clip_eps linearly to 0 over training (RL-Zoo style)."""
+    kl_target: float = 0.01
+    """d_targ of the adaptive KL penalty (loss='kl')."""
+    kl_beta: float = 1.0
+    """Initial KL coefficient β (loss='kl')."""
+    clip_vloss: bool = False
+    """Clip the value update to ±clip_eps around the old value estimate."""
+    norm_adv: bool = True
+    """Standardize advantages within each minibatch."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient c_ent."""
+    vf_coef: float = 0.5
+    """Value-loss coefficient c_v."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    target_kl: float | None = None
+    """Stop the epochs of an iteration early once the approximate KL exceeds this."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor and critic MLPs."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "learning_rate", "num_envs", "num_steps", "num_minibatches",
+                 "update_epochs", "clip_eps", "kl_target", "max_grad_norm")
+        non_negative(self, "ent_coef", "vf_coef", "kl_beta")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "gae_lambda", 0.0, 1.0)
+        one_of(self, "loss", ("clip", "kl"))
+        if self.target_kl is not None:
+            positive(self, "target_kl")
+        if (self.num_envs * self.num_steps) % self.num_minibatches:
+            from policylab.errors import ConfigError
+
+            raise ConfigError(
+                f"ppo option num_minibatches={self.num_minibatches} must divide the batch "
+                f"num_envs·num_steps={self.num_envs * self.num_steps}; pick a divisor."
+            )
+
+
+# ----------------------------------------------------------------------------- losses
+def clipped_surrogate_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
+                           clip_eps: float) -> torch.Tensor:
+    """−L^CLIP = −E[min(r Â, clip(r, 1−ε, 1+ε) Â)], r = exp(logp − logp_old).  Shapes: (B,)."""
+    ratio = torch.exp(logp - logp_old)
+    return -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * adv).mean()
+
+
+def kl_penalty_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
+                    kl: torch.Tensor, beta: float) -> torch.Tensor:
+    """−(E[r Â] − β KL[π_old ‖ π_θ]).  Shapes: logp, logp_old, adv, kl: (B,)."""
+    ratio = torch.exp(logp - logp_old)
+    return -(ratio * adv).mean() + beta * kl.mean()
+
+
+def value_loss(value: torch.Tensor, v_target: torch.Tensor, value_old: torch.Tensor | None = None,
+               clip_eps: float | None = None) -> torch.Tensor:
+    """½ E[(V − V^targ)²]; with clipping, the max of the clipped and unclipped errors."""
+    err = (value - v_target) ** 2
+    if clip_eps is not None and value_old is not None:
+        v_clipped = value_old + torch.clamp(value - value_old, -clip_eps, clip_eps)
+        err = torch.max(err, (v_clipped - v_target) ** 2)
+    return 0.5 * err.mean()
+
+
+# ----------------------------------------------------------------------------- update
+def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer, buf: RolloutBuffer,
+           clip_eps: float, beta: float) -> dict[str, float]:
+    """``update_epochs`` passes of minibatch steps on one rollout; returns iteration metrics."""
+    b = buf.flat()
+    batch_size = b.obs.shape[0] // cfg.num_minibatches
+    stats = {"pg_loss": 0.0, "v_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+    n = 0
+    stop = False
+    for _epoch in range(cfg.update_epochs):
+        for idx in buf.minibatches(batch_size):
+            dist = policy.dist(b.obs[idx])
+            logp = dist.log_prob(b.act[idx])
+            value = policy.value(b.obs[idx])
+            adv = b.adv[idx]
+            if cfg.norm_adv:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            log_ratio = logp - b.logp[idx]
+            with torch.no_grad():
+                # k3 estimator of KL[π_old ‖ π_θ] (unbiased, low variance)
+                approx_kl = ((log_ratio.exp() - 1) - log_ratio).mean()
+                clip_frac = ((log_ratio.exp() - 1.0).abs() > clip_eps).float().mean()
+            if cfg.loss == "clip":
+                pg_loss = clipped_surrogate_loss(logp, b.logp[idx], adv, clip_eps)
+            else:
+                kl = (log_ratio.exp() - 1) - log_ratio
+                pg_loss = kl_penalty_loss(logp, b.logp[idx], adv, kl, beta)
+            v_loss = value_loss(value, b.v_target[idx], b.value[idx],
+                                clip_eps if cfg.clip_vloss else None)
+            entropy = dist.entropy().mean()
+            loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            opt.step()
+            n += 1
+            pg_loss, v_loss, entropy = pg_loss.detach(), v_loss.detach(), entropy.detach()
+            for k, v in (("pg_loss", pg_loss), ("v_loss", v_loss), ("entropy", entropy),
+                         ("approx_kl", approx_kl), ("clip_frac", clip_frac)):
+                stats[k] += v.item()
+            if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
+                stop = True
+                break
+        if stop:
+            break
+    return {k: v / max(n, 1) for k, v in stats.items()}
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    run.track(policy=policy, optimizer=opt)
+    run.extra.setdefault("kl_beta", cfg.kl_beta)
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    obs = run.env.reset()
+    while not run.done:
+        frac = 1.0 - run.progress
+        if cfg.anneal_lr:
+            for g in opt.param_groups:
+                g["lr"] = cfg.learning_rate * frac
+        clip_eps = cfg.clip_eps * frac if cfg.anneal_clip else cfg.clip_eps
+        policy.train()
+        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        buf.compute_gae(cfg.gamma, cfg.gae_lambda)
+        stats = update(cfg, policy, opt, buf, max(clip_eps, 1e-8), run.extra["kl_beta"])
+        if cfg.loss == "kl":
+            # β adapts to keep KL near d_targ (Schulman et al. 2017, §4)
+            if stats["approx_kl"] > 1.5 * cfg.kl_target:
+                run.extra["kl_beta"] *= 2.0
+            elif stats["approx_kl"] < cfg.kl_target / 1.5:
+                run.extra["kl_beta"] /= 2.0
+            stats["kl_beta"] = run.extra["kl_beta"]
+        yv, v = buf.v_target.flatten(), buf.value.flatten()
+        var_y = torch.var(yv)
+        stats["explained_variance"] = float(1 - torch.var(yv - v) / var_y) if var_y > 0 else np.nan
+        stats["learning_rate"] = opt.param_groups[0]["lr"]
+        run.log(**stats)
+    return policy
+
+
+register("ppo", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Schulman et al. 2017", summary="clipped / adaptive-KL surrogate, GAE, minibatches")

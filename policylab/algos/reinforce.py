@@ -1,0 +1,304 @@
+"""REINFORCE — Monte-Carlo policy gradient (Williams 1992), with an optional baseline.
+
+The likelihood-ratio (score-function) identity ∇_θ E_τ[R(τ)] = E_τ[∇_θ log p_θ(τ) R(τ)] with
+causality (an action cannot change rewards that came before it) gives, for the discounted
+objective η(θ) = E_{s_0∼ρ0}[V^π(s_0)],
+
+    ∇_θ η = E_π[ Σ_t γ^t ∇_θ log π_θ(a_t|s_t) (Ĝ_t − b(s_t)) ],   Ĝ_t = Σ_{k≥t} γ^{k−t} r_k,
+
+for any baseline b that does not depend on a_t (seed 001, slides 18–22; seed 002). Like every
+practical implementation (rllab, Spinning Up) the algorithm drops the γ^t weight and minimises
+
+    L(θ) = −E_{(s_t, a_t) ∈ batch}[ log π_θ(a_t|s_t) Â_t ],   Â_t = Ĝ_t − b(s_t),
+
+with one Adam step per batch of ``num_envs × num_steps`` transitions (Â standardized when
+``norm_adv``). Baselines: ``"none"`` (b = 0), ``"value"`` (a critic MLP regressed on Ĝ with its
+own Adam) or ``"linear"`` — rllab's linear time-feature baseline (Duan et al. 2016), ridge-fitted
+each iteration on the batch's returns *after* the advantages were computed with the previous fit.
+Episodes that the end of the batch (or a time limit) cuts bootstrap Ĝ from the baseline.
+
+:func:`reinforce_loss` also takes the γ^t weights, which makes it the exact unbiased estimator
+of ∇η (tests/unit/test_reinforce.py checks it against the exact tabular gradient).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data import RolloutBuffer, collect, discounted_returns, minibatches, normalize
+from policylab.nn import ActorCritic
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 200_000
+    """Environment steps to train for, summed over all environment copies."""
+    learning_rate: float = 5e-3
+    """Adam step size of the policy (annealed linearly to 0 when anneal_lr)."""
+    anneal_lr: bool = False
+    """Decay both learning rates linearly to 0 over training."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 250
+    """Steps per copy per iteration; the batch is num_envs·num_steps transitions."""
+    gamma: float = 0.99
+    """Discount factor γ of the reward-to-go Ĝ_t."""
+    baseline: str = "value"
+    """b(s_t): 'none', 'value' (a learned critic) or 'linear' (rllab's time-feature baseline)."""
+    norm_adv: bool = True
+    """Standardize Â = Ĝ − b over the batch (a constant shift and a step-size rescale)."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient (0: plain REINFORCE)."""
+    max_grad_norm: float | None = None
+    """Clip the policy gradient's global norm to this (None: no clipping)."""
+    vf_learning_rate: float = 1e-3
+    """Adam step size of the critic (baseline='value')."""
+    vf_iters: int = 5
+    """Passes of minibatch regression of the critic on Ĝ per iteration (baseline='value')."""
+    vf_batch_size: int = 256
+    """Minibatch size of the critic regression (baseline='value')."""
+    linear_reg: float = 1e-5
+    """Initial ridge coefficient of the linear baseline (×10 while the solve is ill-posed)."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the policy (and critic) MLPs."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "learning_rate", "num_envs", "num_steps", "vf_learning_rate", "vf_iters",
+                 "vf_batch_size", "linear_reg")
+        non_negative(self, "ent_coef")
+        in_range(self, "gamma", 0.0, 1.0)
+        one_of(self, "baseline", ("none", "value", "linear"))
+        if self.max_grad_norm is not None:
+            positive(self, "max_grad_norm")
+
+
+# ----------------------------------------------------------------------------- losses
+def reinforce_loss(logp: Tensor, returns: Tensor, baseline: Tensor | float = 0.0,
+                   discount: Tensor | None = None) -> Tensor:
+    """The score-function surrogate whose negative gradient estimates ∇η.
+
+        L = −(1/B) Σ_i w_i log π_θ(a_i|s_i) (Ĝ_i − b(s_i)),   w_i = γ^{t_i} or 1
+
+    ``returns − baseline`` is treated as a constant (detached). With ``discount = γ^t`` and B
+    samples from E episodes, −(B/E)·∇L is the unbiased Monte-Carlo estimate of ∇η (Williams
+    1992); the training loop passes ``discount=None`` (the usual biased-but-better choice) and
+    an already standardized advantage as ``returns``.
+
+    Shapes: logp, returns, discount ``(B,)``; baseline ``(B,)`` or a scalar.  Returns a scalar.
+    """
+    adv = (returns - baseline).detach()
+    weighted = logp * adv if discount is None else discount * logp * adv
+    return -weighted.mean()
+
+
+def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
+    """½ E[(V(s_t) − Ĝ_t)²], the critic's regression loss.  Shapes: (B,)."""
+    return 0.5 * ((value - v_target) ** 2).mean()
+
+
+# ----------------------------------------------------------------------------- linear baseline
+def time_features(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """rllab's features φ(o, t) = [o, o², t/100, (t/100)², (t/100)³, 1], o clipped to ±10.
+
+    Shapes: obs ``(B, *obs_shape)``, t ``(B,)`` (step index within the episode) → ``(B, 2·d+4)``
+    float64, d = prod(obs_shape).
+    """
+    o = np.clip(np.asarray(obs, dtype=np.float64).reshape(len(obs), -1), -10.0, 10.0)
+    tt = np.asarray(t, dtype=np.float64).reshape(-1, 1) / 100.0
+    return np.concatenate([o, o ** 2, tt, tt ** 2, tt ** 3, np.ones_like(tt)], axis=1)
+
+
+def ridge_fit(X: np.ndarray, y: np.ndarray, reg: float = 1e-5,
+              max_tries: int = 5) -> tuple[np.ndarray, float]:
+    """w = (XᵀX + λI)⁻¹ Xᵀy, with λ multiplied by 10 while the system is singular or
+    ill-conditioned (up to ``max_tries`` values of λ, as rllab does).
+
+    Shapes: X ``(B, k)``, y ``(B,)`` → (w ``(k,)``, the λ used).
+    """
+    X, y = np.asarray(X, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    gram, rhs = X.T @ X, X.T @ y
+    eye = np.eye(X.shape[1])
+    lam = float(reg)
+    w = np.zeros(X.shape[1])
+    for _ in range(max_tries):
+        A = gram + lam * eye
+        try:
+            # cond beyond ~1/eps means the solve has no correct digits left
+            if np.linalg.cond(A) < 1e13:
+                w = np.linalg.solve(A, rhs)
+                if np.all(np.isfinite(w)):
+                    return w, lam
+        except np.linalg.LinAlgError:
+            pass
+        lam *= 10.0
+    return w, lam
+
+
+class LinearFeatureBaseline:
+    """b(s_t) = φ(o_t, t)ᵀ w, ridge-regressed on Ĝ each iteration (Duan et al. 2016).
+
+    A tracked object: its coefficients are checkpointed, so a resumed run predicts with the fit
+    of the iteration before, as an uninterrupted one does.
+    """
+
+    def __init__(self, obs_dim: int, reg: float = 1e-5) -> None:
+        self.reg = float(reg)
+        self.coeffs = np.zeros(2 * int(obs_dim) + 4)  # (2·d + 4,); zeros predict b = 0
+
+    def predict(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """b for obs ``(B, *obs_shape)`` at episode steps t ``(B,)`` → ``(B,)`` float64."""
+        return time_features(obs, t) @ self.coeffs
+
+    def fit(self, obs: np.ndarray, t: np.ndarray, returns: np.ndarray) -> None:
+        """Refit w on one batch: obs ``(B, *obs_shape)``, t and returns ``(B,)``."""
+        self.coeffs, _ = ridge_fit(time_features(obs, t), returns, self.reg)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"coeffs": self.coeffs.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.coeffs = np.asarray(state["coeffs"], dtype=np.float64).copy()
+
+
+class EpisodeClock:
+    """The step index t within the current episode of each env copy.
+
+    Pass :meth:`on_transition` to ``collect``: it records each copy's t for the step just taken
+    and restarts the counter of every copy whose episode ended (terminated or truncated). A
+    tracked object, so counters survive a checkpoint along with the env state.
+    """
+
+    def __init__(self, num_envs: int) -> None:
+        self.t = np.zeros(int(num_envs), dtype=np.int64)  # (N,) steps since the episode began
+        self._steps: list[np.ndarray] = []
+
+    def on_transition(self, tr: Any) -> None:
+        self._steps.append(self.t.copy())
+        done = np.asarray(tr.terminated, dtype=bool) | np.asarray(tr.truncated, dtype=bool)
+        self.t = np.where(done, 0, self.t + 1)
+
+    def pop(self) -> np.ndarray:
+        """The t of every step since the last call, ``(T, N)`` int64 (t of s_t, not s_{t+1})."""
+        out = np.stack(self._steps) if self._steps else np.zeros((0, len(self.t)), np.int64)
+        self._steps = []
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"t": self.t.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.t = np.asarray(state["t"], dtype=np.int64).copy()
+
+
+# ----------------------------------------------------------------------------- update
+def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
+           vf_opt: torch.optim.Optimizer | None, buf: RolloutBuffer) -> dict[str, float]:
+    """One Adam step on the policy with ``buf.adv``, then (baseline='value') ``vf_iters``
+    passes of critic regression on ``buf.v_target`` = Ĝ.  Returns iteration metrics."""
+    b = buf.flat()
+    adv = normalize(b.adv) if cfg.norm_adv else b.adv
+    dist = policy.dist(b.obs)
+    logp = dist.log_prob(b.act)
+    entropy = dist.entropy().mean()
+    pg_loss = reinforce_loss(logp, adv)
+    loss = pg_loss - cfg.ent_coef * entropy
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.max_grad_norm is not None:
+        torch.nn.utils.clip_grad_norm_(policy.actor_parameters(), cfg.max_grad_norm)
+    opt.step()
+    with torch.no_grad():
+        # k3 estimator of KL[π_old ‖ π_new] over the batch, after the step
+        log_ratio = policy.dist(b.obs).log_prob(b.act) - b.logp
+        approx_kl = ((log_ratio.exp() - 1.0) - log_ratio).mean()
+    stats = {"pg_loss": pg_loss.item(), "entropy": entropy.item(), "approx_kl": approx_kl.item()}
+    if vf_opt is not None:
+        for _ in range(cfg.vf_iters):
+            for idx in minibatches(b.obs.shape[0], cfg.vf_batch_size):
+                v_loss = value_loss(policy.value(b.obs[idx]), b.v_target[idx])
+                vf_opt.zero_grad(set_to_none=True)
+                v_loss.backward()
+                vf_opt.step()
+    return stats
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    """π_θ, plus the critic only when ``baseline == 'value'``."""
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, critic=cfg.baseline == "value",
+                       log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    opt = torch.optim.Adam(policy.actor_parameters(), lr=cfg.learning_rate)
+    tracked: dict[str, Any] = {"policy": policy, "optimizer": opt}
+    vf_opt = None
+    if cfg.baseline == "value":
+        vf_opt = torch.optim.Adam(policy.critic_parameters(), lr=cfg.vf_learning_rate)
+        tracked["vf_optimizer"] = vf_opt
+    obs_shape = tuple(run.observation_space.shape)
+    lin = LinearFeatureBaseline(int(np.prod(obs_shape)), cfg.linear_reg)
+    clock = EpisodeClock(cfg.num_envs)
+    if cfg.baseline == "linear":
+        tracked.update(linear_baseline=lin, episode_clock=clock)
+    run.track(**tracked)
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    T, N = cfg.num_steps, cfg.num_envs
+    obs = run.env.reset()
+    while not run.done:
+        frac = 1.0 - run.progress if cfg.anneal_lr else 1.0
+        for o, lr in ((opt, cfg.learning_rate), (vf_opt, cfg.vf_learning_rate)):
+            if o is not None:
+                for g in o.param_groups:
+                    g["lr"] = lr * frac
+        policy.train()
+        value_fn = policy.value if cfg.baseline == "value" else None
+        on_tr = clock.on_transition if cfg.baseline == "linear" else None
+        # baseline='value': buf.value = V(s_t) and buf.next_value = V(final_obs_t)
+        obs = collect(run.env, buf, obs, policy.act_value, value_fn, on_transition=on_tr)
+        if cfg.baseline == "linear":
+            # b(s_t) with the previous iteration's fit; s_{t+1} sits at step t + 1 of its episode
+            t = clock.pop().reshape(T * N)
+            flat_obs = buf.obs.reshape(T * N, *obs_shape).numpy()
+            flat_next = buf.final_obs.reshape(T * N, *obs_shape).numpy()
+            buf.value.copy_(torch.from_numpy(lin.predict(flat_obs, t).reshape(T, N)))
+            buf.next_value.copy_(torch.from_numpy(lin.predict(flat_next, t + 1).reshape(T, N)))
+        # Ĝ_t = Σ_k γ^{k−t} r_k, bootstrapped from the baseline where an episode is cut
+        G = discounted_returns(buf.rew, buf.terminated, buf.truncated, cfg.gamma,
+                               buf.next_value)
+        buf.v_target.copy_(G)
+        buf.adv.copy_(G - buf.value)  # Â_t = Ĝ_t − b(s_t)
+        stats = update(cfg, policy, opt, vf_opt, buf)
+        if cfg.baseline == "linear":
+            # rllab's order: advantages used the old fit; refit on this batch for the next one
+            lin.fit(flat_obs, t, G.reshape(T * N).numpy())
+        if cfg.baseline == "none":
+            stats["v_loss"] = stats["explained_variance"] = np.nan
+        else:
+            err, var_g = buf.adv.flatten(), torch.var(G.flatten())
+            stats["v_loss"] = float(0.5 * (err ** 2).mean())  # of the b used for Â
+            stats["explained_variance"] = (float(1 - torch.var(err) / var_g) if var_g > 0
+                                           else np.nan)
+        stats["learning_rate"] = opt.param_groups[0]["lr"]
+        run.log(**stats)
+    return policy
+
+
+register("reinforce", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Williams 1992",
+         summary="Monte-Carlo policy gradient with a value, linear or no baseline")

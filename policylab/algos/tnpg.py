@@ -1,0 +1,157 @@
+"""TNPG — Truncated Natural Policy Gradient (Kakade 2001; Duan et al. 2016, §4).
+
+The natural policy gradient ascends the surrogate L(θ) = E[π_θ(a|s)/π_old(a|s) · Â] along
+F⁻¹ g, with g = ∇_θ L and F the Fisher matrix of π (the Hessian of the mean
+KL̄(θ) = E_s[KL(π_old(·|s) ‖ π_θ(·|s))] at θ_old).  "Truncated": F⁻¹ g is never formed but
+approximated by a few conjugate-gradient iterations on Fisher-vector products (Schulman et al.
+2015, appendix C).  The step length is fixed by the KL that the quadratic model assigns it:
+
+    θ ← θ_old + α s,   s ≈ F⁻¹ g,   α = sqrt(2δ / (gᵀ F⁻¹ g))   so that ½ (αs)ᵀ F (αs) ≈ δ
+
+— TRPO's direction and radius without the line search, so the exact KL of a step may exceed δ.
+Advantages are GAE(λ) (Schulman et al. 2016); the critic V_φ is a separate network fitted by
+Adam to the GAE targets, minimising ½ E[(V_φ(s) − V^targ)²].  The surrogate, KL and critic fit
+are TRPO's (:mod:`policylab.algos.trpo`); the direction is
+:func:`policylab.optim.trust_region.natural_gradient`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from policylab.algos.trpo import explained_variance, fit_critic, frozen, mean_kl, surrogate
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data import RolloutBuffer, collect, normalize
+from policylab.errors import ConfigError
+from policylab.nn import ActorCritic
+from policylab.nn.mlp import ACTIVATIONS
+from policylab.optim.trust_region import (
+    flat_params,
+    natural_gradient,
+    natural_step_size,
+    set_flat_params,
+)
+from policylab.registry import register
+
+if TYPE_CHECKING:
+    from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 100_000
+    """Environment steps to train for, summed over all environment copies."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 256
+    """Steps per copy per iteration (rollout length T); the batch is num_envs·num_steps."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    gae_lambda: float = 0.97
+    """GAE λ: 0 gives the one-step TD error, 1 the Monte-Carlo return."""
+    norm_adv: bool = True
+    """Standardize the advantages of each batch (mean 0, std 1)."""
+    max_kl: float = 0.03
+    """δ: the KL the quadratic model assigns to every step (α = sqrt(2δ / gᵀF⁻¹g)); not enforced."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations for s ≈ F⁻¹ g."""
+    cg_damping: float = 0.1
+    """λ added to the Fisher matrix, (F + λI) s = g: regularises CG (rllab uses 1e-5)."""
+    vf_learning_rate: float = 1e-3
+    """Adam step size of the critic."""
+    vf_iters: int = 5
+    """Critic epochs over each batch."""
+    num_minibatches: int = 16
+    """Critic minibatches per epoch; minibatch size = num_envs·num_steps / num_minibatches."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor and of the critic MLP."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "num_envs", "num_steps", "max_kl", "cg_iters", "vf_learning_rate",
+                 "vf_iters", "num_minibatches")
+        non_negative(self, "cg_damping")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "gae_lambda", 0.0, 1.0)
+        one_of(self, "activation", ACTIVATIONS)
+        if self.num_minibatches > self.num_envs * self.num_steps:
+            raise ConfigError(
+                f"tnpg option num_minibatches={self.num_minibatches} exceeds the batch "
+                f"num_envs·num_steps={self.num_envs * self.num_steps}; pick a smaller number."
+            )
+
+
+# ----------------------------------------------------------------------------- update
+def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
+                adv: Tensor) -> dict[str, float]:
+    """One natural-gradient step θ ← θ_old + α s of the actor's parameters; returns metrics.
+
+    ``adv`` is used as given (normalise before).  π_old is the policy as it is on entry.
+
+    Shapes: obs ``(B, *obs_shape)``, act ``(B, *act_shape)``, adv ``(B,)``.
+    """
+    params = policy.actor_parameters()
+    with torch.no_grad():
+        old = frozen(policy.dist(obs))  # π_old (a copy: the step overwrites θ in place)
+        logp_old = old.log_prob(act)
+    theta_old = flat_params(params)
+    L_old = surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
+    ng = natural_gradient(L_old, lambda: mean_kl(old, policy.dist(obs)), params,
+                          cfg.cg_damping, cfg.cg_iters)
+    # α = sqrt(2δ / gᵀF⁻¹g), with s ≈ F⁻¹g from CG
+    alpha = natural_step_size(ng.g, ng.step_dir, cfg.max_kl)
+    set_flat_params(params, theta_old + alpha * ng.step_dir)
+    with torch.no_grad():
+        new = policy.dist(obs)
+        L_new = surrogate(new.log_prob(act), logp_old, adv)
+        return {
+            "surrogate_improvement": float(L_new - L_old.detach()),
+            "expected_improvement": alpha * ng.gFg,
+            "kl": float(mean_kl(old, new)),
+            "entropy": float(new.entropy().mean()),
+            "step_size": alpha,
+        }
+
+
+def update(cfg: Config, policy: ActorCritic, vf_opt: torch.optim.Optimizer,
+           buf: RolloutBuffer) -> dict[str, float]:
+    """The natural-gradient actor step, then the critic fit, on one rollout."""
+    b = buf.flat()
+    adv = normalize(b.adv) if cfg.norm_adv else b.adv
+    stats = policy_step(cfg, policy, b.obs, b.act, adv)
+    stats["v_loss"] = fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
+                                 cfg.num_minibatches)
+    stats["explained_variance"] = explained_variance(b.value, b.v_target)
+    return stats
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    vf_opt = torch.optim.Adam(policy.critic_parameters(), lr=cfg.vf_learning_rate)
+    run.track(policy=policy, optimizer=vf_opt)  # resuming: loads their saved state here
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    obs = run.env.reset()
+    while not run.done:
+        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        buf.compute_gae(cfg.gamma, cfg.gae_lambda)
+        run.log(**update(cfg, policy, vf_opt, buf))
+    return policy
+
+
+register("tnpg", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Kakade 2001; Duan et al. 2016",
+         summary="truncated natural gradient: CG direction, fixed KL-sized step, GAE, critic")

@@ -1,0 +1,243 @@
+"""TRPO — Trust Region Policy Optimization (Schulman et al. 2015, arXiv:1502.05477).
+
+Each iteration collects ``num_steps × num_envs`` transitions with π_old, computes GAE(λ)
+advantages Â (Schulman et al. 2016), and solves the trust-region problem (eq. 14)
+
+    maximise_θ  L(θ) = E[ π_θ(a|s) / π_old(a|s) · Â ]
+    subject to  KL̄(θ) = E_s[ KL(π_old(·|s) ‖ π_θ(·|s)) ] ≤ δ
+
+approximately (appendix C): with g = ∇_θ L and F the Hessian of KL̄ at θ_old (the Fisher matrix,
+plus ``cg_damping``·I), conjugate gradient gives s ≈ F⁻¹ g from Fisher-vector products only; the
+full step β s with β = sqrt(2δ / sᵀFs) has quadratic KL exactly δ; a backtracking line search
+along it keeps the first θ_k = θ_old + ratioᵏ β s whose *exact* KL̄ ≤ δ and whose surrogate
+improves (by more than ``accept_ratio`` of the first-order prediction g·(θ_k − θ_old)).  If no
+candidate passes, θ stays θ_old (logged as ``accepted = 0``).
+
+Only the actor's parameters take this step.  The critic V_φ is a separate network fitted by Adam
+to the GAE targets, minimising ½ E[(V_φ(s) − V^targ)²] over ``vf_iters`` epochs of minibatches.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data import RolloutBuffer, collect, minibatches, normalize
+from policylab.errors import ConfigError
+from policylab.nn import ActorCritic, Distribution
+from policylab.nn.mlp import ACTIVATIONS
+from policylab.optim.trust_region import (
+    backtracking_line_search,
+    flat_params,
+    natural_gradient,
+    set_flat_params,
+)
+from policylab.registry import register
+
+if TYPE_CHECKING:
+    from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 100_000
+    """Environment steps to train for, summed over all environment copies."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 256
+    """Steps per copy per iteration (rollout length T); the batch is num_envs·num_steps."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    gae_lambda: float = 0.97
+    """GAE λ: 0 gives the one-step TD error, 1 the Monte-Carlo return."""
+    norm_adv: bool = True
+    """Standardize the advantages of each batch (mean 0, std 1)."""
+    max_kl: float = 0.01
+    """Trust-region radius δ: the bound on the mean KL(π_old ‖ π_θ) of one step."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations for s ≈ F⁻¹ g."""
+    cg_damping: float = 0.1
+    """λ added to the Fisher matrix, (F + λI) s = g: regularises CG (rllab uses 1e-5)."""
+    backtrack_ratio: float = 0.8
+    """Shrink factor of the line search: candidates θ_old + ratioᵏ·β s."""
+    max_backtracks: int = 15
+    """Line-search candidates tried before keeping θ_old."""
+    accept_ratio: float = 0.1
+    """Minimum actual / expected surrogate improvement of an accepted candidate (0: any gain)."""
+    vf_learning_rate: float = 1e-3
+    """Adam step size of the critic."""
+    vf_iters: int = 5
+    """Critic epochs over each batch."""
+    num_minibatches: int = 16
+    """Critic minibatches per epoch; minibatch size = num_envs·num_steps / num_minibatches."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor and of the critic MLP."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "num_envs", "num_steps", "max_kl", "cg_iters", "max_backtracks",
+                 "vf_learning_rate", "vf_iters", "num_minibatches")
+        non_negative(self, "cg_damping", "accept_ratio")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "gae_lambda", 0.0, 1.0)
+        in_range(self, "backtrack_ratio", 0.0, 1.0, lo_open=True, hi_open=True)
+        in_range(self, "accept_ratio", 0.0, 1.0, hi_open=True)
+        one_of(self, "activation", ACTIVATIONS)
+        if self.num_minibatches > self.num_envs * self.num_steps:
+            raise ConfigError(
+                f"trpo option num_minibatches={self.num_minibatches} exceeds the batch "
+                f"num_envs·num_steps={self.num_envs * self.num_steps}; pick a smaller number."
+            )
+
+
+# ----------------------------------------------------------------------------- losses
+def surrogate(logp: Tensor, logp_old: Tensor, adv: Tensor) -> Tensor:
+    """L(θ) = E[ π_θ(a|s) / π_old(a|s) · Â ] = E[exp(logp − logp_old) Â] — to *maximise*.
+
+    Shapes: logp, logp_old, adv ``(B,)``; returns a scalar.
+    """
+    ratio = torch.exp(logp - logp_old)
+    return (ratio * adv).mean()
+
+
+def mean_kl(old: Distribution, new: Distribution) -> Tensor:
+    """KL̄ = E_s[ KL(π_old(·|s) ‖ π_θ(·|s)) ] in closed form.  Shapes: batch ``(B,)`` → scalar."""
+    return old.kl(new).mean()
+
+
+def frozen(dist: Distribution) -> Distribution:
+    """π_old: ``dist`` detached *and copied*.
+
+    ``dist.detach()`` alone may share storage with a parameter (a DiagGaussian's
+    state-independent ``log_std`` is a view of the ``nn.Parameter``); the step overwrites the
+    parameters in place, which would drag such a π_old along with π_θ and hide the KL of σ.
+    """
+    return copy.deepcopy(dist.detach())
+
+
+def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
+    """½ E[(V_φ(s) − V^targ)²].  Shapes: value, v_target ``(B,)``."""
+    return 0.5 * (value - v_target).square().mean()
+
+
+def explained_variance(value: Tensor, v_target: Tensor) -> float:
+    """1 − Var[V^targ − V] / Var[V^targ] (1: perfect critic, ≤ 0: no better than a constant);
+    NaN when the targets are constant."""
+    y, v = v_target.flatten(), value.flatten()
+    var_y = torch.var(y)
+    return float(1.0 - torch.var(y - v) / var_y) if var_y > 0 else float("nan")
+
+
+# ----------------------------------------------------------------------------- update
+def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
+                adv: Tensor) -> dict[str, float]:
+    """One TRPO step of the actor's parameters θ on a batch; returns its metrics.
+
+    ``adv`` is used as given (normalise before).  π_old is the policy as it is on entry.
+
+    Shapes: obs ``(B, *obs_shape)``, act ``(B, *act_shape)``, adv ``(B,)``.
+    """
+    params = policy.actor_parameters()
+    with torch.no_grad():
+        old = frozen(policy.dist(obs))  # π_old, fixed during the step
+        logp_old = old.log_prob(act)
+    theta_old = flat_params(params)
+    L_old = surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
+    ng = natural_gradient(L_old, lambda: mean_kl(old, policy.dist(obs)), params,
+                          cfg.cg_damping, cfg.cg_iters)
+    # β = sqrt(2δ / sᵀFs): the quadratic model ½ (βs)ᵀF(βs) of the KL equals δ
+    beta = float(np.sqrt(2.0 * cfg.max_kl / ng.sFs)) if ng.sFs > 0 else 0.0
+    fullstep = beta * ng.step_dir  # (P,)
+
+    def neg_surrogate(theta: Tensor) -> float:  # the line search minimises −L
+        set_flat_params(params, theta)
+        with torch.no_grad():
+            return -float(surrogate(policy.dist(obs).log_prob(act), logp_old, adv))
+
+    def within_trust_region(theta: Tensor) -> bool:  # parameters already set to theta
+        with torch.no_grad():
+            return float(mean_kl(old, policy.dist(obs))) <= cfg.max_kl
+
+    theta_new, accepted, n_backtracks = backtracking_line_search(
+        neg_surrogate, theta_old, fullstep,
+        # expected improvement of the full step to first order: g·βs
+        expected_improve=float(ng.g.dot(fullstep)) if cfg.accept_ratio > 0 else None,
+        max_backtracks=cfg.max_backtracks, ratio=cfg.backtrack_ratio,
+        accept=within_trust_region, accept_ratio=cfg.accept_ratio)
+    set_flat_params(params, theta_new)  # θ_old again when nothing was accepted
+    with torch.no_grad():
+        new = policy.dist(obs)
+        L_new = surrogate(new.log_prob(act), logp_old, adv)
+        return {
+            "surrogate_improvement": float(L_new - L_old.detach()),
+            "expected_improvement": float(ng.g.dot(theta_new - theta_old)),
+            "kl": float(mean_kl(old, new)),
+            "entropy": float(new.entropy().mean()),
+            "step_size": beta,
+            "backtracks": float(n_backtracks),
+            "accepted": float(accepted),
+        }
+
+
+def fit_critic(policy: ActorCritic, opt: torch.optim.Optimizer, obs: Tensor, v_target: Tensor,
+               epochs: int, num_minibatches: int) -> float:
+    """Regress V_φ on the targets with ``epochs`` passes of minibatch Adam; returns the mean
+    ½ (V − V^targ)² over all minibatches.  Shapes: obs ``(B, *obs_shape)``, v_target ``(B,)``."""
+    n = obs.shape[0]
+    batch_size = max(n // num_minibatches, 1)
+    total, steps = 0.0, 0
+    for _epoch in range(epochs):
+        for idx in minibatches(n, batch_size):
+            v_loss = value_loss(policy.value(obs[idx]), v_target[idx])
+            opt.zero_grad(set_to_none=True)
+            v_loss.backward()
+            opt.step()
+            total, steps = total + float(v_loss.detach()), steps + 1
+    return total / max(steps, 1)
+
+
+def update(cfg: Config, policy: ActorCritic, vf_opt: torch.optim.Optimizer,
+           buf: RolloutBuffer) -> dict[str, float]:
+    """The TRPO actor step, then the critic fit, on one rollout; returns iteration metrics."""
+    b = buf.flat()
+    adv = normalize(b.adv) if cfg.norm_adv else b.adv
+    stats = policy_step(cfg, policy, b.obs, b.act, adv)
+    stats["v_loss"] = fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
+                                 cfg.num_minibatches)
+    stats["explained_variance"] = explained_variance(b.value, b.v_target)
+    return stats
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    vf_opt = torch.optim.Adam(policy.critic_parameters(), lr=cfg.vf_learning_rate)
+    run.track(policy=policy, optimizer=vf_opt)  # resuming: loads their saved state here
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    obs = run.env.reset()
+    while not run.done:
+        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        buf.compute_gae(cfg.gamma, cfg.gae_lambda)
+        stats = update(cfg, policy, vf_opt, buf)
+        run.log(**stats)
+    return policy
+
+
+register("trpo", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Schulman et al. 2015",
+         summary="natural gradient by CG, KL-constrained line search, GAE, separate critic")

@@ -1,0 +1,240 @@
+"""On-policy rollout storage: ``T`` steps of ``N`` environments in preallocated tensors.
+
+``collect`` runs the policy in a vector env for ``T`` steps and fills a :class:`RolloutBuffer`;
+``buffer.compute_gae`` fills advantages and value targets; ``buffer.flat()`` gives the
+``(T*N, ...)`` :class:`Batch` that an update iterates over with ``buffer.minibatches``.
+
+The vector env is duck-typed: ``venv.step(actions: np.ndarray)`` must return an object with the
+fields of ``policylab.envs.vector.Transition`` (``obs, rew, terminated, truncated, final_obs,
+episode_return, episode_length``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.data.returns import gae
+from policylab.errors import ConfigError, EnvError
+
+ActFn = Callable[[Tensor], tuple[Tensor, Tensor, Tensor | None]]
+"""obs ``(N, *obs_shape)`` → ``(action (N, *act_shape), logp (N,), value (N,) or None)``."""
+
+ValueFn = Callable[[Tensor], Tensor]
+"""obs ``(B, *obs_shape)`` → V(obs) ``(B,)``."""
+
+
+class Batch(NamedTuple):
+    """A flattened rollout: every field has ``T*N`` rows (views into the buffer)."""
+
+    obs: Tensor
+    """s_t, ``(T*N, *obs_shape)`` float32."""
+    act: Tensor
+    """a_t, ``(T*N, *act_shape)``."""
+    logp: Tensor
+    """log π_old(a_t|s_t), ``(T*N,)``."""
+    adv: Tensor
+    """A_t, ``(T*N,)``."""
+    v_target: Tensor
+    """A_t + V_old(s_t), ``(T*N,)``."""
+    value: Tensor
+    """V_old(s_t), ``(T*N,)`` (for value clipping)."""
+
+    def select(self, idx: Tensor) -> Batch:
+        """The rows ``idx`` (an index tensor from :func:`minibatches`) of every field."""
+        return Batch(*(x[idx] for x in self))
+
+
+def minibatches(
+    n: int,
+    batch_size: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> Iterator[Tensor]:
+    """Index tensors covering a random permutation of ``range(n)`` exactly once.
+
+    Each has ``batch_size`` entries except the last, which holds the remaining
+    ``n % batch_size`` when ``batch_size`` does not divide ``n``.  The permutation is drawn on
+    the CPU from ``generator`` (torch's global RNG when None) and moved to ``device``.
+
+    Raises:
+        ConfigError: if ``batch_size < 1``.
+    """
+    if batch_size < 1:
+        raise ConfigError(f"batch_size must be at least 1, got {batch_size}; pass a positive size.")
+    perm = torch.randperm(n, generator=generator)
+    if device is not None:
+        perm = perm.to(device)
+    for start in range(0, n, batch_size):
+        yield perm[start : start + batch_size]
+
+
+class RolloutBuffer:
+    """Preallocated storage for ``T = num_steps`` steps of ``N = num_envs`` environments.
+
+    Tensors (all on ``device``; ``(T, N)`` ones are float32, flags 0./1.):
+
+    - ``obs`` ``(T, N, *obs_shape)`` — s_t, what the policy acted on;
+    - ``final_obs`` ``(T, N, *obs_shape)`` — the true s_{t+1} (before autoreset);
+    - ``act`` ``(T, N, *act_shape)`` of ``act_dtype``;
+    - ``logp, rew, terminated, truncated, value, next_value, adv, v_target`` ``(T, N)``, where
+      ``value[t] = V(s_t)`` and ``next_value[t] = V(final_obs_t)``.
+    """
+
+    def __init__(
+        self,
+        num_steps: int,
+        num_envs: int,
+        obs_shape: Sequence[int],
+        act_shape: Sequence[int],
+        act_dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if num_steps < 1 or num_envs < 1:
+            raise ConfigError(
+                f"a rollout needs num_steps >= 1 and num_envs >= 1, got {num_steps} and "
+                f"{num_envs}; pass positive sizes."
+            )
+        self.num_steps = T = int(num_steps)
+        self.num_envs = N = int(num_envs)
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.act_shape = tuple(int(s) for s in act_shape)
+        self.device = torch.device(device)
+        f32 = {"dtype": torch.float32, "device": self.device}
+        self.obs = torch.zeros((T, N, *self.obs_shape), **f32)  # (T, N, *obs_shape)
+        self.final_obs = torch.zeros((T, N, *self.obs_shape), **f32)  # (T, N, *obs_shape)
+        self.act = torch.zeros((T, N, *self.act_shape), dtype=act_dtype, device=self.device)
+        self.logp = torch.zeros((T, N), **f32)  # (T, N)
+        self.rew = torch.zeros((T, N), **f32)  # (T, N)
+        self.terminated = torch.zeros((T, N), **f32)  # (T, N) 0./1.
+        self.truncated = torch.zeros((T, N), **f32)  # (T, N) 0./1.
+        self.value = torch.zeros((T, N), **f32)  # (T, N) V(s_t)
+        self.next_value = torch.zeros((T, N), **f32)  # (T, N) V(final_obs_t)
+        self.adv = torch.zeros((T, N), **f32)  # (T, N)
+        self.v_target = torch.zeros((T, N), **f32)  # (T, N)
+
+    @classmethod
+    def for_spaces(
+        cls,
+        num_steps: int,
+        num_envs: int,
+        obs_space: gym.Space,
+        action_space: gym.Space,
+        device: torch.device | str = "cpu",
+    ) -> RolloutBuffer:
+        """A buffer shaped for single-env spaces: Discrete actions are stored as long ``()``,
+        Box actions as float32 ``action_space.shape``.
+
+        Raises:
+            EnvError: for an action space that is neither Discrete nor Box.
+        """
+        if isinstance(action_space, gym.spaces.Discrete):
+            act_shape, act_dtype = (), torch.long
+        elif isinstance(action_space, gym.spaces.Box):
+            act_shape, act_dtype = tuple(action_space.shape), torch.float32
+        else:
+            raise EnvError(
+                f"unsupported action space {action_space}; rollouts support Discrete and Box."
+            )
+        return cls(num_steps, num_envs, tuple(obs_space.shape), act_shape, act_dtype, device)
+
+    def compute_gae(self, gamma: float, gae_lambda: float) -> None:
+        """Fill ``adv`` and ``v_target`` with :func:`policylab.data.returns.gae`."""
+        adv, v_target = gae(
+            self.rew,
+            self.value,
+            self.next_value,
+            self.terminated,
+            self.truncated,
+            gamma,
+            gae_lambda,
+        )
+        self.adv.copy_(adv)
+        self.v_target.copy_(v_target)
+
+    def flat(self) -> Batch:
+        """The rollout as a :class:`Batch` of ``(T*N, ...)`` views (row ``t*N + i`` is step
+        ``t`` of env ``i``)."""
+        n = self.num_steps * self.num_envs
+        return Batch(
+            obs=self.obs.reshape(n, *self.obs_shape),
+            act=self.act.reshape(n, *self.act_shape),
+            logp=self.logp.reshape(n),
+            adv=self.adv.reshape(n),
+            v_target=self.v_target.reshape(n),
+            value=self.value.reshape(n),
+        )
+
+    def minibatches(
+        self, batch_size: int, generator: torch.Generator | None = None
+    ) -> Iterator[Tensor]:
+        """Index tensors into :meth:`flat` covering all ``T*N`` rows once, in random order
+        (see :func:`minibatches`)."""
+        return minibatches(self.num_steps * self.num_envs, batch_size, generator, self.device)
+
+
+def collect(
+    venv: Any,
+    buffer: RolloutBuffer,
+    obs: np.ndarray,
+    act_fn: ActFn,
+    value_fn: ValueFn | None = None,
+    on_transition: Callable[[Any], None] | None = None,
+) -> np.ndarray:
+    """Run ``act_fn`` in ``venv`` for ``buffer.num_steps`` steps, filling ``buffer``.
+
+    Each step: ``obs_t = torch.as_tensor(obs, float32)``; ``action, logp, value =
+    act_fn(obs_t)``; ``tr = venv.step(action.cpu().numpy())``; store ``obs_t, action, logp,
+    value, tr.rew, tr.terminated, tr.truncated, tr.final_obs``; call ``on_transition(tr)``
+    (e.g. the Run's episode statistics); continue from ``tr.obs``.  ``value`` may be None
+    (stored as zeros).
+
+    After the loop, ``next_value`` = V(final_obs) in one batched call
+    ``value_fn(final_obs.reshape(T*N, *obs_shape))``, so truncated episodes bootstrap from the
+    real final observation, not from the reset one; ``value_fn=None`` (critic-free methods such
+    as REINFORCE) leaves zeros.  Everything runs under ``torch.no_grad()``.
+
+    Args:
+        venv: a vector env with ``step(actions) -> Transition``.
+        buffer: storage; its ``num_envs`` must equal the env's.
+        obs: the observation to act on first, ``(N, *obs_shape)`` (from ``venv.reset`` or the
+            previous ``collect``).
+        act_fn: ``obs (N, *obs_shape) → (action, logp (N,), value (N,) | None)``, e.g.
+            ``ActorCritic.act_value``.
+        value_fn: ``obs (B, *obs_shape) → (B,)``, e.g. ``ActorCritic.value``; None for zeros.
+        on_transition: called with every ``Transition``.
+
+    Returns:
+        The observation to act on next, ``(N, *obs_shape)`` — pass it to the next ``collect``.
+    """
+    T, N, dev = buffer.num_steps, buffer.num_envs, buffer.device
+    with torch.no_grad():
+        for t in range(T):
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
+            action, logp, value = act_fn(obs_t)
+            tr = venv.step(action.cpu().numpy())
+            buffer.obs[t] = obs_t
+            buffer.act[t] = action
+            buffer.logp[t] = logp
+            if value is None:
+                buffer.value[t] = 0.0
+            else:
+                buffer.value[t] = value
+            buffer.rew[t] = torch.as_tensor(tr.rew, device=dev)
+            buffer.terminated[t] = torch.as_tensor(tr.terminated, device=dev)
+            buffer.truncated[t] = torch.as_tensor(tr.truncated, device=dev)
+            buffer.final_obs[t] = torch.as_tensor(tr.final_obs, device=dev)
+            if on_transition is not None:
+                on_transition(tr)
+            obs = tr.obs
+        if value_fn is None:
+            buffer.next_value.zero_()
+        else:
+            final_obs = buffer.final_obs.reshape(T * N, *buffer.obs_shape)
+            buffer.next_value.copy_(value_fn(final_obs).reshape(T, N))
+    return obs

@@ -1,0 +1,26 @@
+"""Environments: ``make_vec`` / ``make_env``, the ``VecEnv`` contract, native vectorized tasks.
+
+Importing this package registers the native tasks with Gymnasium as ``policylab/Pendulum-v1``,
+``policylab/MountainCar-v0``, ``policylab/MountainCarContinuous-v0`` and ``policylab/Acrobot-v1``.
+"""
+
+from policylab.envs.classic import register_native_envs
+from policylab.envs.make import make_env, make_vec
+from policylab.envs.spaces import action_kind, action_shape, obs_dim, space_from_json, space_to_json
+from policylab.envs.vector import Transition, VecEnv
+from policylab.envs.wrappers import NormalizeVec
+
+register_native_envs()
+
+__all__ = [
+    "NormalizeVec",
+    "Transition",
+    "VecEnv",
+    "action_kind",
+    "action_shape",
+    "make_env",
+    "make_vec",
+    "obs_dim",
+    "space_from_json",
+    "space_to_json",
+]

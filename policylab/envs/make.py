@@ -1,0 +1,123 @@
+"""``make_vec`` / ``make_env``: from an id, a factory or a VecEnv to a policylab VecEnv."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+
+from policylab.envs.classic import native_class, register_native_envs
+from policylab.envs.spaces import check_supported
+from policylab.envs.vector import CartPoleBackend, NativeBackend, SyncBackend, VecEnv
+from policylab.errors import EnvError
+
+EnvLike = str | Callable[[], gym.Env] | VecEnv
+
+# Ids whose Gymnasium vector entry point is CartPoleVectorEnv (NEXT_STEP, converted here)
+CARTPOLE_IDS = ("CartPole-v0", "CartPole-v1")
+
+
+def make_vec(
+    env: EnvLike,
+    num_envs: int = 1,
+    seed: int | None = None,
+    rescale_actions: bool = True,
+) -> VecEnv:
+    """Build a :class:`VecEnv` of ``num_envs`` copies; copy ``i`` is seeded ``seed + i``.
+
+    ``env`` is a Gymnasium id (ids with a native NumPy version -- Pendulum-v1, MountainCar-v0,
+    MountainCarContinuous-v0, Acrobot-v1, plain or ``policylab/``-prefixed -- use it;
+    CartPole-v1 uses Gymnasium's vector entry point; any other id a synchronous vector env), a
+    zero-argument callable returning a ``gymnasium.Env`` (synchronous, ``env_id`` None), or an
+    existing VecEnv (returned as is). With ``rescale_actions`` Box actions live in [-1, 1].
+    """
+    if isinstance(env, VecEnv):
+        return env
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise EnvError(f"num_envs must be a positive integer, got {num_envs!r}; pass e.g. 8")
+    register_native_envs()
+    if isinstance(env, str):
+        cls = native_class(env)
+        if cls is not None:
+            spec = gym.spec(f"policylab/{env.removeprefix('policylab/')}")
+            backend: Any = NativeBackend(
+                cls(num_envs=num_envs, max_episode_steps=spec.max_episode_steps)
+            )
+        elif env in CARTPOLE_IDS:
+            backend = CartPoleBackend(
+                gym.make_vec(env, num_envs=num_envs, vectorization_mode="vector_entry_point")
+            )
+        else:
+            backend = SyncBackend([_make_registered(env) for _ in range(num_envs)])
+        return VecEnv(backend, env_id=env, seed=seed, rescale_actions=rescale_actions)
+    if isinstance(env, gym.Env):
+        if num_envs != 1:
+            raise EnvError(
+                f"got one gymnasium.Env instance but num_envs={num_envs}; pass a zero-argument "
+                "callable that builds a fresh env (e.g. lambda: MyEnv()) so each copy is its own"
+            )
+        return VecEnv(SyncBackend([_checked(env)]), None, seed, rescale_actions)
+    if callable(env):
+        envs = [_checked(env()) for _ in range(num_envs)]
+        return VecEnv(SyncBackend(envs), env_id=None, seed=seed, rescale_actions=rescale_actions)
+    raise EnvError(
+        f"cannot make an environment from {type(env).__name__}; pass a Gymnasium id string, a "
+        "zero-argument callable returning a gymnasium.Env, or a VecEnv"
+    )
+
+
+def make_env(env: str | Callable[[], gym.Env] | gym.Env) -> gym.Env:
+    """One plain ``gymnasium.Env`` (no vectorization, rescaling or one-hot encoding).
+
+    Accepts a Gymnasium id (``policylab/`` ids give Gymnasium's own single env), a zero-argument
+    factory, or an env instance (returned as is); the spaces must be supported.
+    """
+    register_native_envs()
+    if isinstance(env, str):
+        return _make_registered(env)
+    if isinstance(env, gym.Env):
+        return _checked(env)
+    if callable(env):
+        return _checked(env())
+    raise EnvError(
+        f"cannot make an environment from {type(env).__name__}; pass a Gymnasium id string, a "
+        "zero-argument callable returning a gymnasium.Env, or a gymnasium.Env"
+    )
+
+
+def _make_registered(env_id: str) -> gym.Env:
+    if env_id not in gym.registry:
+        raise EnvError(_unknown_id_message(env_id))
+    try:
+        made = gym.make(env_id)
+    except gym.error.Error as e:  # e.g. a missing optional dependency such as mujoco
+        raise EnvError(
+            f"Gymnasium could not create {env_id!r} ({type(e).__name__}: {e}); install what "
+            "the message asks for or choose another environment"
+        ) from e
+    check_supported(made.observation_space, made.action_space, env_id)
+    return made
+
+
+def _unknown_id_message(env_id: str) -> str:
+    candidates = sorted(set(gym.registry.keys()))
+    close = difflib.get_close_matches(env_id, candidates, n=3, cutoff=0.6)
+    hint = f" (closest registered ids: {', '.join(repr(c) for c in close)})" if close else ""
+    return (
+        f"unknown environment id {env_id!r}{hint}; fix the spelling, register a custom env "
+        "with gymnasium.register(id=..., entry_point=...), or pass a zero-argument callable "
+        "that returns a gymnasium.Env"
+    )
+
+
+def _checked(made: Any) -> gym.Env:
+    if not isinstance(made, gym.Env):
+        raise EnvError(
+            f"the environment factory returned {type(made).__name__!r} instead of a "
+            "gymnasium.Env; "
+            "make it return an env instance, e.g. lambda: gymnasium.make('CartPole-v1')"
+        )
+    check_supported(made.observation_space, made.action_space, None)
+    return made

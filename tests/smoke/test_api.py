@@ -1,0 +1,130 @@
+"""The public API end to end on a tiny budget: train, predict, evaluate, save, load, errors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import policylab as pl
+from policylab.errors import CheckpointError, ConfigError, EnvError
+
+TINY = dict(num_envs=2, num_steps=32, update_epochs=1)
+
+
+def test_algorithms_lists_ppo():
+    names = pl.algorithms()
+    assert "ppo" in names and names == sorted(names)
+
+
+def test_train_predict_evaluate_save_load(tmp_path):
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=128, seed=0, **TINY)
+    obs, _ = gym.make("CartPole-v1").reset(seed=0)
+    a = agent.predict(obs)
+    assert a.shape == () and a in (0, 1)
+    assert agent.predict(np.stack([obs, obs])).shape == (2,)
+    rets = agent.evaluate(n_episodes=3, seed=5)
+    assert rets.shape == (3,) and np.all(rets >= 1)
+    agent.save(tmp_path / "agent")
+    again = pl.load(tmp_path / "agent")
+    for k, v in agent.policy.state_dict().items():
+        assert torch.equal(v, again.policy.state_dict()[k])
+    np.testing.assert_array_equal(again.evaluate(n_episodes=3, seed=5), rets)
+
+
+def test_box_actions_are_rescaled_to_bounds():
+    agent = pl.train("ppo", "Pendulum-v1", total_timesteps=128, seed=0, **TINY)
+    obs = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    a = agent.predict(obs)
+    assert a.shape == (1,) and -2.0 <= a[0] <= 2.0
+    raw = agent.act_normalized(obs[None])[0]
+    np.testing.assert_allclose(a, 2.0 * np.clip(raw, -1, 1), rtol=1e-4, atol=1e-6)
+
+
+def test_user_factory_env():
+    agent = pl.train("ppo", lambda: gym.make("CartPole-v1"), total_timesteps=128, seed=0, **TINY)
+    assert agent.env_id is None
+    assert agent.evaluate(n_episodes=2, seed=1).shape == (2,)
+
+
+def test_unknown_env_id_is_one_sentence():
+    with pytest.raises(EnvError, match="CartPole-v1") as e:
+        pl.train("ppo", "CartPol-v1", total_timesteps=128)
+    assert "\n" not in str(e.value)
+
+
+def test_unknown_algorithm():
+    with pytest.raises(ConfigError, match="unknown algorithm 'ppp'; did you mean ppo"):
+        pl.train("ppp", "CartPole-v1")
+
+
+def test_option_of_wrong_type_or_range():
+    with pytest.raises(ConfigError, match="learning_rate=-1.0 is invalid"):
+        pl.train("ppo", "CartPole-v1", learning_rate=-1.0)
+    with pytest.raises(ConfigError, match="num_minibatches=3 must divide"):
+        pl.train("ppo", "CartPole-v1", num_minibatches=3)
+
+
+def test_unsupported_action_space():
+    class MD(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = gym.spaces.MultiDiscrete([2, 3])
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, a):
+            return np.zeros(2, np.float32), 0.0, False, False, {}
+
+    with pytest.raises(EnvError, match="MultiDiscrete"):
+        pl.train("ppo", MD, total_timesteps=64, **TINY)
+
+
+class NaNEnv(gym.Env):
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, a):
+        self.t += 1
+        r = float("nan") if self.t == 80 else 1.0
+        return np.zeros(2, np.float32), r, False, self.t >= 100, {}
+
+
+def test_nan_reward_stops_with_step_and_index_and_keeps_checkpoint(tmp_path):
+    with pytest.raises(EnvError, match=r"NaN.*reward|reward.*NaN") as e:
+        pl.train("ppo", NaNEnv, total_timesteps=10_000, seed=0, run_dir=tmp_path / "r",
+                 checkpoint_every=1, num_envs=2, num_steps=32, update_epochs=1)
+    msg = str(e.value)
+    assert "step 80" in msg and "copy 0" in msg and "last good checkpoint" in msg
+    assert (tmp_path / "r" / "checkpoint" / "manifest.json").is_file()
+    assert pl.load(tmp_path / "r").algo == "ppo"
+
+
+def test_tampered_checkpoint(tmp_path):
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=64, seed=0, **TINY)
+    agent.save(tmp_path / "a")
+    f = tmp_path / "a" / "policy.safetensors"
+    data = bytearray(f.read_bytes())
+    data[-3] ^= 0xFF
+    f.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="truncated or modified"):
+        pl.load(tmp_path / "a")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        pl.load(tmp_path / "missing")
+
+
+def test_run_dir_has_csv_columns(tmp_path):
+    pl.train("ppo", "CartPole-v1", total_timesteps=256, seed=0, run_dir=tmp_path / "r", **TINY)
+    header = (tmp_path / "r" / "progress.csv").read_text().splitlines()[0].split(",")
+    for col in ("iteration", "timesteps", "fps", "episode_return_mean", "episode_return_std",
+                "episode_length_mean", "pg_loss", "v_loss", "approx_kl", "entropy",
+                "explained_variance"):
+        assert col in header
+    files = {p.name for p in (tmp_path / "r" / "checkpoint").iterdir()}
+    assert {"config.json", "policy.safetensors", "optimizers.pt", "manifest.json"} <= files
