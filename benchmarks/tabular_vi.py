@@ -183,8 +183,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{ms(r['public'])} {ms(r.get('mtb'))} {ratio(r.get('mtb'), r['ours']):>11} "
               f"{ms(r.get('python')):>10} {ratio(r.get('python'), r['ours']):>8} "
               f"{r.get('agree', float('nan')):>8.1e}")
-    print("(per Bellman sweep; 'public' is policylab with the public scipy A @ x instead of the "
-          "in-place kernel; max|ΔV| compares the two libraries' V after the same sweeps)")
+    print("(ms per Bellman sweep. ours: policylab's in-place kernel; public: policylab with "
+          "scipy's public A @ x instead; max|ΔV|: policylab vs pymdptoolbox V after the same "
+          "sweeps)")
     conv = [r for r in rows if "ours_total" in r]
     if conv:
         print()
@@ -202,10 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     big = [r for r in rows if r["S"] >= 10**6]
     print()
     if goal:
+        g = goal[0]
         print(f"goal 1: >= 4x faster per sweep than pymdptoolbox at 1e5 states: "
-              f"{goal[0]['mtb'] / goal[0]['ours']:.1f}x")
+              f"{g['mtb'] / g['ours']:.1f}x")
     if big:
-        print(f"goal 2: a 1e6-state sweep <= 20 ms: {big[0]['ours'] * 1e3:.1f} ms")
+        b = big[0]
+        print(f"goal 2: a 1e6-state sweep <= 20 ms: {b['ours'] * 1e3:.1f} ms")
     return 0
 
 

@@ -5,7 +5,8 @@ fixed wall-time budget per cell:
 
 - ``gym sync``   gymnasium.vector.SyncVectorEnv of N ``gym.make(id)`` (the baseline);
 - ``native``     the NumPy vector env stepped directly (policylab tasks), or Gymnasium's own
-                 vector entry point (CartPole-v1, ``CartPoleVectorEnv``);
+                 vector entry point (CartPole-v1, ``CartPoleVectorEnv``; its NEXT_STEP
+                 reset steps count as steps);
 - ``VecEnv``     policylab's ``make_vec(id, N)`` (what algorithms use: action rescaling, NaN
                  checks, same-step autoreset, episode statistics on top of ``native``).
 

@@ -45,7 +45,7 @@ class Agent:
     # ------------------------------------------------------------------ acting
     def _normalize(self, obs: np.ndarray) -> np.ndarray:
         n = self.normalization
-        if not n or "obs_mean" not in n:
+        if not n:
             return obs
         out = (obs - n["obs_mean"]) / np.sqrt(n["obs_var"] + float(n["epsilon"]))
         clip = float(n["clip"])

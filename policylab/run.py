@@ -214,8 +214,8 @@ class Run:
         self.extra = dict(st.get("extra", {}))
         torch.set_rng_state(r.tensors("rng.safetensors")["torch"])
         self.np_rng.bit_generator.state = st["np_rng"]
-        if self.normalizer is not None and r.has("normalization.npz"):
-            self.normalizer.load_state_dict(r.arrays("normalization.npz"))
+        if self.normalizer is not None and r.has("normalizer.npz"):
+            self.normalizer.load_state_dict(r.arrays("normalizer.npz"))
         arrays = r.arrays("env_state.npz") if r.has("env_state.npz") else {}
         self.env._first_reset = False
         if st.get("env_state") is not None:
@@ -273,9 +273,17 @@ class Run:
         return Agent(self.spec.name, self.cfg, policy, self.observation_space,
                      self.action_space, self.env.raw_action_space, env_id=self.env.env_id,
                      env_factory=self.env_spec if callable(self.env_spec) else None,
-                     normalization=(self.normalizer.state_dict()
-                                    if self.normalizer is not None else None),
+                     normalization=self._agent_normalization(),
                      seed=self.seed)
+
+    def _agent_normalization(self) -> dict[str, np.ndarray] | None:
+        """Frozen observation statistics for :class:`Agent` (None without obs normalization)."""
+        n = self.normalizer
+        if n is None or not n.norm_obs:
+            return None
+        st = n.state_dict()
+        return {"obs_mean": st["obs_mean"], "obs_var": st["obs_var"],
+                "epsilon": np.array(n.epsilon), "clip": np.array(n.clip)}
 
     def checkpoint(self) -> Path | None:
         """Atomically write the full training state to ``run_dir/checkpoint``."""
@@ -296,6 +304,8 @@ class Run:
                     files[f"{name}.npz"] = ckpt.encode_arrays(arrays)
         if optim:
             files["optimizers.pt"] = ckpt.encode_torch(optim)
+        if self.normalizer is not None:
+            files["normalizer.npz"] = ckpt.encode_arrays(self.normalizer.state_dict())
         files["rng.safetensors"] = ckpt.encode_tensors({"torch": torch.get_rng_state()})
         env_state = self.env._venv.get_state() if self.env.last_obs is not None else None
         arrays: dict[str, np.ndarray] = {}

@@ -18,6 +18,7 @@ Options: value clipping, target-KL early stop, linear learning-rate (and clip-ra
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -25,6 +26,7 @@ import torch
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect
 from policylab.nn import ActorCritic
+from policylab.optim.fused import make_train_step
 from policylab.registry import register
 from policylab.run import Run
 
@@ -77,6 +79,8 @@ class Config(BaseConfig):
     """Hidden activation."""
     log_std_init: float = 0.0
     """Initial log-std of the Gaussian policy (Box actions)."""
+    compile: bool = False
+    """torch.compile the whole train step (2-3x faster updates on small nets; ~15 s to compile)."""
 
     def validate(self) -> None:
         super().validate()
@@ -99,21 +103,21 @@ class Config(BaseConfig):
 
 # ----------------------------------------------------------------------------- losses
 def clipped_surrogate_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
-                           clip_eps: float) -> torch.Tensor:
+                           clip_eps: float | torch.Tensor) -> torch.Tensor:
     """−L^CLIP = −E[min(r Â, clip(r, 1−ε, 1+ε) Â)], r = exp(logp − logp_old).  Shapes: (B,)."""
     ratio = torch.exp(logp - logp_old)
     return -torch.min(ratio * adv, torch.clamp(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * adv).mean()
 
 
 def kl_penalty_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
-                    kl: torch.Tensor, beta: float) -> torch.Tensor:
+                    kl: torch.Tensor, beta: float | torch.Tensor) -> torch.Tensor:
     """−(E[r Â] − β KL[π_old ‖ π_θ]).  Shapes: logp, logp_old, adv, kl: (B,)."""
     ratio = torch.exp(logp - logp_old)
     return -(ratio * adv).mean() + beta * kl.mean()
 
 
 def value_loss(value: torch.Tensor, v_target: torch.Tensor, value_old: torch.Tensor | None = None,
-               clip_eps: float | None = None) -> torch.Tensor:
+               clip_eps: float | torch.Tensor | None = None) -> torch.Tensor:
     """½ E[(V − V^targ)²]; with clipping, the max of the clipped and unclipped errors."""
     err = (value - v_target) ** 2
     if clip_eps is not None and value_old is not None:
@@ -122,52 +126,64 @@ def value_loss(value: torch.Tensor, v_target: torch.Tensor, value_old: torch.Ten
     return 0.5 * err.mean()
 
 
+def ppo_loss(policy: ActorCritic, obs: torch.Tensor, act: torch.Tensor, logp_old: torch.Tensor,
+             adv: torch.Tensor, v_target: torch.Tensor, value_old: torch.Tensor,
+             idx: torch.Tensor, clip_eps: torch.Tensor, beta: torch.Tensor, *, loss_kind: str,
+             norm_adv: bool, clip_vloss: bool, vf_coef: float, ent_coef: float,
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The minibatch ``idx`` of the flat rollout → (loss, stats).
+
+    loss = pg_loss + c_v·v_loss − c_ent·entropy; stats = [pg_loss, v_loss, entropy, approx_kl,
+    clip_frac]. A pure function of its inputs, so it can be compiled as one graph.
+    """
+    obs, act, logp_old, adv = obs[idx], act[idx], logp_old[idx], adv[idx]
+    dist = policy.dist(obs)
+    logp = dist.log_prob(act)
+    value = policy.value(obs)
+    if norm_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    log_ratio = logp - logp_old
+    # k3 estimator of KL[π_old ‖ π_θ]: unbiased and never negative
+    kl = (torch.exp(log_ratio) - 1.0) - log_ratio
+    if loss_kind == "clip":
+        pg_loss = clipped_surrogate_loss(logp, logp_old, adv, clip_eps)
+    else:
+        pg_loss = kl_penalty_loss(logp, logp_old, adv, kl, beta)
+    v_loss = value_loss(value, v_target[idx], value_old[idx], clip_eps if clip_vloss else None)
+    entropy = dist.entropy().mean()
+    loss = pg_loss + vf_coef * v_loss - ent_coef * entropy
+    with torch.no_grad():
+        clip_frac = ((torch.exp(log_ratio) - 1.0).abs() > clip_eps).float().mean()
+        stats = torch.stack([pg_loss, v_loss, entropy, kl.mean(), clip_frac])
+    return loss, stats
+
+
+STATS = ("pg_loss", "v_loss", "entropy", "approx_kl", "clip_frac")
+
+
 # ----------------------------------------------------------------------------- update
-def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer, buf: RolloutBuffer,
-           clip_eps: float, beta: float) -> dict[str, float]:
-    """``update_epochs`` passes of minibatch steps on one rollout; returns iteration metrics."""
+def update(cfg: Config, step, buf: RolloutBuffer, clip_eps: float, beta: float
+           ) -> dict[str, float]:
+    """``update_epochs`` passes of minibatch steps on one rollout; returns iteration metrics.
+
+    ``step`` is the train step from :func:`policylab.optim.fused.make_train_step`.
+    """
     b = buf.flat()
     batch_size = b.obs.shape[0] // cfg.num_minibatches
-    stats = {"pg_loss": 0.0, "v_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+    clip_t, beta_t = torch.tensor(clip_eps), torch.tensor(beta)
+    total = torch.zeros(len(STATS))
     n = 0
-    stop = False
     for _epoch in range(cfg.update_epochs):
         for idx in buf.minibatches(batch_size):
-            dist = policy.dist(b.obs[idx])
-            logp = dist.log_prob(b.act[idx])
-            value = policy.value(b.obs[idx])
-            adv = b.adv[idx]
-            if cfg.norm_adv:
-                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-            log_ratio = logp - b.logp[idx]
-            with torch.no_grad():
-                # k3 estimator of KL[π_old ‖ π_θ] (unbiased, low variance)
-                approx_kl = ((log_ratio.exp() - 1) - log_ratio).mean()
-                clip_frac = ((log_ratio.exp() - 1.0).abs() > clip_eps).float().mean()
-            if cfg.loss == "clip":
-                pg_loss = clipped_surrogate_loss(logp, b.logp[idx], adv, clip_eps)
-            else:
-                kl = (log_ratio.exp() - 1) - log_ratio
-                pg_loss = kl_penalty_loss(logp, b.logp[idx], adv, kl, beta)
-            v_loss = value_loss(value, b.v_target[idx], b.value[idx],
-                                clip_eps if cfg.clip_vloss else None)
-            entropy = dist.entropy().mean()
-            loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
-            opt.step()
+            stats = step(b.obs, b.act, b.logp, b.adv, b.v_target, b.value, idx, clip_t, beta_t)
+            total += stats
             n += 1
-            pg_loss, v_loss, entropy = pg_loss.detach(), v_loss.detach(), entropy.detach()
-            for k, v in (("pg_loss", pg_loss), ("v_loss", v_loss), ("entropy", entropy),
-                         ("approx_kl", approx_kl), ("clip_frac", clip_frac)):
-                stats[k] += v.item()
-            if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
-                stop = True
+            if cfg.target_kl is not None and float(stats[3]) > cfg.target_kl:
                 break
-        if stop:
-            break
-    return {k: v / max(n, 1) for k, v in stats.items()}
+        else:
+            continue
+        break  # target-KL early stop
+    return dict(zip(STATS, (total / max(n, 1)).tolist()))
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
@@ -179,6 +195,9 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     policy = build_policy(cfg, run.observation_space, run.action_space)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
     run.track(policy=policy, optimizer=opt)
+    loss_fn = partial(ppo_loss, loss_kind=cfg.loss, norm_adv=cfg.norm_adv,
+                      clip_vloss=cfg.clip_vloss, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef)
+    step = make_train_step(policy, loss_fn, opt, cfg.max_grad_norm, compile=cfg.compile)
     run.extra.setdefault("kl_beta", cfg.kl_beta)
     buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
                                    run.action_space)
@@ -192,7 +211,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         policy.train()
         obs = collect(run.env, buf, obs, policy.act_value, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)
-        stats = update(cfg, policy, opt, buf, max(clip_eps, 1e-8), run.extra["kl_beta"])
+        stats = update(cfg, step, buf, max(clip_eps, 1e-8), run.extra["kl_beta"])
         if cfg.loss == "kl":
             # β adapts to keep KL near d_targ (Schulman et al. 2017, §4)
             if stats["approx_kl"] > 1.5 * cfg.kl_target:

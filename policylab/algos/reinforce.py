@@ -121,10 +121,15 @@ def time_features(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.concatenate([o, o ** 2, tt, tt ** 2, tt ** 3, np.ones_like(tt)], axis=1)
 
 
+COND_LIMIT = 1e12
+"""Condition number above which the ridge system counts as ill-conditioned (λ grows ×10)."""
+
+
 def ridge_fit(X: np.ndarray, y: np.ndarray, reg: float = 1e-5,
               max_tries: int = 5) -> tuple[np.ndarray, float]:
-    """w = (XᵀX + λI)⁻¹ Xᵀy, with λ multiplied by 10 while the system is singular or
-    ill-conditioned (up to ``max_tries`` values of λ, as rllab does).
+    """w = (XᵀX + λI)⁻¹ Xᵀy, with λ = reg·10^k for the first k < ``max_tries`` whose system is
+    well-conditioned (cond < :data:`COND_LIMIT`) and gives a finite w (rllab retries ×10 too);
+    the last λ is used regardless, through a least-squares solve.
 
     Shapes: X ``(B, k)``, y ``(B,)`` → (w ``(k,)``, the λ used).
     """
@@ -132,19 +137,16 @@ def ridge_fit(X: np.ndarray, y: np.ndarray, reg: float = 1e-5,
     gram, rhs = X.T @ X, X.T @ y
     eye = np.eye(X.shape[1])
     lam = float(reg)
-    w = np.zeros(X.shape[1])
-    for _ in range(max_tries):
+    for k in range(max_tries):
         A = gram + lam * eye
-        try:
-            # cond beyond ~1/eps means the solve has no correct digits left
-            if np.linalg.cond(A) < 1e13:
-                w = np.linalg.solve(A, rhs)
-                if np.all(np.isfinite(w)):
-                    return w, lam
-        except np.linalg.LinAlgError:
-            pass
-        lam *= 10.0
-    return w, lam
+        last = k == max_tries - 1
+        if last or np.linalg.cond(A) < COND_LIMIT:
+            w = np.linalg.lstsq(A, rhs, rcond=None)[0]
+            if np.all(np.isfinite(w)):
+                return w, lam
+        if not last:
+            lam *= 10.0
+    return np.zeros(X.shape[1]), lam  # only reached for non-finite data
 
 
 class LinearFeatureBaseline:

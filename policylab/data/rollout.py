@@ -226,8 +226,9 @@ def collect(
             else:
                 buffer.value[t] = value
             buffer.rew[t] = torch.as_tensor(tr.rew, device=dev)
-            buffer.terminated[t] = torch.as_tensor(tr.terminated, device=dev)
-            buffer.truncated[t] = torch.as_tensor(tr.truncated, device=dev)
+            # astype copies: transitions may be read-only views, and the flags become 0./1.
+            buffer.terminated[t] = torch.from_numpy(tr.terminated.astype(np.float32)).to(dev)
+            buffer.truncated[t] = torch.from_numpy(tr.truncated.astype(np.float32)).to(dev)
             buffer.final_obs[t] = torch.as_tensor(tr.final_obs, device=dev)
             if on_transition is not None:
                 on_transition(tr)

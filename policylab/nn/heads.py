@@ -138,8 +138,12 @@ class DiagGaussian:
         return (0.5 * (var_ratio + mean_term - 1.0) + other.log_std - self.log_std).sum(-1)
 
     def detach(self) -> DiagGaussian:
-        """The same distribution with mean and log_std detached from the autograd graph."""
-        return DiagGaussian(self.mean.detach(), self.log_std.detach())
+        """The same distribution with mean and log_std detached from the autograd graph.
+
+        ``log_std`` is cloned: it is usually a view of a parameter, and an old-policy copy must
+        not move when the parameters are later written in place (TRPO's line search does that).
+        """
+        return DiagGaussian(self.mean.detach(), self.log_std.detach().clone())
 
 
 Distribution = Categorical | DiagGaussian

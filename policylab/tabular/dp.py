@@ -100,14 +100,14 @@ class _Backup:
     backup after V changed by dV but skips rewriting R (one fewer pass over A·S numbers).
     """
 
-    def __init__(self, mdp: TabularMDP, kernel: Any = "auto") -> None:
+    def __init__(self, mdp: TabularMDP) -> None:
         self.P = mdp.P_stacked
         self.R_flat = mdp.R_flat
         self.gamma = mdp.gamma
         self.A, self.S = mdp.num_actions, mdp.num_states
         self.q = np.empty(self.A * self.S)            # (A·S,)
         self.x = np.empty(self.S)                     # (S,) γ·V scratch
-        self.kernel = _CSR_MATVEC if kernel == "auto" else kernel
+        self.kernel = _CSR_MATVEC
 
     def _accumulate(self, x: np.ndarray) -> None:
         if self.kernel is not None:
@@ -358,34 +358,15 @@ def _finish(mdp: TabularMDP, V: np.ndarray, k: int, residuals: list[float],
                       residuals=np.asarray(residuals, dtype=np.float64), converged=converged)
 
 
-def value_iteration(mdp: TabularMDP, tol: float = 1e-8, max_iter: int = 100_000,
-                    V0: Any = None, strict: bool = True) -> PlanResult:
-    """Value iteration V_{k+1} = T* V_k from V0 (zeros by default).
-
-    Stops when ‖V_{k+1} − V_k‖∞ < tol(1−γ)/(2γ), which guarantees ‖V − V*‖∞ < tol/2 and a
-    tol-optimal greedy policy (Puterman 1994, Thm 6.3.1; Williams & Baird 1993). For γ = 1 the
-    rule is ‖V_{k+1} − V_k‖∞ < tol. If the rule is not met in ``max_iter`` sweeps, or the
-    residual stops shrinking for S + 1 sweeps (a divergent γ = 1 problem, or tol below
-    floating-point resolution), MDPError explains why; ``strict=False`` returns the last
-    iterate with ``converged=False`` instead.
-
-    A sweep is one sparse mat-vec on the stacked CSR (A·S, S) and a max over actions; Q is
-    updated incrementally (Q_{k+1} = Q_k + γ P (V_k − V_{k−1})) and recomputed in full every
-    REANCHOR_EVERY sweeps so rounding cannot accumulate.
-    """
-    _check_tol(tol, max_iter)
+def _sweeps(mdp: TabularMDP, V: np.ndarray, thresh: float, budget: int, patience: int,
+            residuals: list[float]) -> tuple[np.ndarray, int, bool, str]:
+    """Up to ``budget`` sweeps V ← T* V; returns (V, sweeps, converged, reason)."""
     S, A = mdp.num_states, mdp.num_actions
-    thresh = _threshold(tol, mdp.gamma)
-    patience = S + 1
     backup = _Backup(mdp)
-    V = np.zeros(S) if V0 is None else _values(mdp, V0, "V0").copy()
-    V_next = np.empty(S)
-    dV = np.empty(S)
-    residuals: list[float] = []
+    V_next, dV = np.empty_like(V), np.empty_like(V)
     q = backup.full(V).reshape(A, S)                 # (A, S) view of the (A·S,) buffer
-    converged, reason = False, "max_iter reached"
     k = 0
-    while k < max_iter:
+    while k < budget:
         k += 1
         np.max(q, axis=0, out=V_next)                # V_k = T* V_{k-1}
         np.subtract(V_next, V, out=dV)
@@ -393,21 +374,45 @@ def value_iteration(mdp: TabularMDP, tol: float = 1e-8, max_iter: int = 100_000,
         residuals.append(res)
         V, V_next = V_next, V
         if res < thresh:
-            converged = True
-            break
+            return V, k, True, "converged"
         if not math.isfinite(res):
-            reason = "values became infinite"
-            break
+            return V, k, False, "values became infinite"
         if _stalled(residuals, patience):
-            reason = "the residual stopped shrinking"
-            break
-        if k % REANCHOR_EVERY == 0:
-            backup.full(V)
-        else:
+            return V, k, False, "the residual stopped shrinking"
+        if k % REANCHOR_EVERY:
             backup.add(dV)
+        else:
+            backup.full(V)
+    return V, k, False, "max_iter reached"
+
+
+def value_iteration(mdp: TabularMDP, tol: float = 1e-8, max_iter: int = 100_000,
+                    V0: Any = None, strict: bool = True) -> PlanResult:
+    """Value iteration V_{k+1} = T* V_k from V0 (zeros by default).
+
+    Stops when ‖V_{k+1} − V_k‖∞ < tol(1−γ)/(2γ), which guarantees ‖V − V*‖∞ < tol/2 and a
+    tol-optimal greedy policy (Puterman 1994, Thm 6.3.1; Williams & Baird 1993). For γ = 1 the
+    rule is ‖V_{k+1} − V_k‖∞ < tol. If the rule is not met in ``max_iter`` sweeps, or the
+    residual stops shrinking (for S + 1 sweeps with γ = 1: a divergent problem; for 64 sweeps
+    with γ < 1: tol below floating-point resolution), MDPError explains why; ``strict=False``
+    returns the last iterate with ``converged=False`` instead.
+
+    A sweep is one sparse mat-vec on the stacked CSR (A·S, S) and a max over actions; Q is
+    updated incrementally (Q_{k+1} = Q_k + γ P (V_k − V_{k−1})) and recomputed in full every
+    REANCHOR_EVERY sweeps so rounding cannot accumulate.
+    """
+    _check_tol(tol, max_iter)
+    S = mdp.num_states
+    thresh = _threshold(tol, mdp.gamma)
+    # γ < 1: the residual must shrink by γ every sweep, so 64 flat sweeps mean a rounding floor;
+    # γ = 1: a deterministic maze may keep residual 1 for up to S sweeps before it drops to 0.
+    patience = S + 1 if mdp.gamma == 1.0 else min(S + 1, 64)
+    V = np.zeros(S) if V0 is None else _values(mdp, V0, "V0").copy()
+    residuals: list[float] = []
+    V, k, converged, reason = _sweeps(mdp, V, thresh, int(max_iter), patience, residuals)
     if not converged and strict:
         raise _not_converged(mdp, "value iteration", k, residuals[-1], thresh, reason)
-    return _finish(mdp, V.copy(), k, residuals, converged)
+    return _finish(mdp, V, k, residuals, converged)
 
 
 def q_value_iteration(mdp: TabularMDP, tol: float = 1e-8, max_iter: int = 100_000,

@@ -53,7 +53,7 @@ def test_unknown_id_suggests_close_ids_and_how_to_register() -> None:
 
 
 def test_factory_must_return_a_gymnasium_env() -> None:
-    with pytest.raises(EnvError, match="not a gymnasium.Env"):
+    with pytest.raises(EnvError, match="returned .object. instead of a gymnasium.Env"):
         make_vec(lambda: object(), num_envs=2)
     with pytest.raises(EnvError, match="cannot make an environment from int"):
         make_vec(42)

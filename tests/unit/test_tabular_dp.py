@@ -341,3 +341,8 @@ def test_policy_iteration_terminates_on_ties_from_any_proper_start() -> None:
             continue
         assert res.converged and res.iterations < 10
         np.testing.assert_allclose(res.V, vi.V, atol=1e-7)
+
+
+def test_tol_below_rounding_stalls_cleanly() -> None:
+    with pytest.raises(MDPError, match="residual stopped shrinking"):
+        value_iteration(forest(), tol=1e-300)

@@ -1,0 +1,101 @@
+"""Candidate-steps per second: batched population evaluation vs a plain loop over members.
+
+A black-box method evaluates P parameter vectors per iteration. For each task and population
+size P this times, on the same P candidates (θ = θ_0 + σ·N(0, I) around a freshly initialised
+:class:`~policylab.blackbox.population.DeterministicPolicy`):
+
+- ``batched``  :func:`~policylab.blackbox.population.evaluate_population`: one vector env of P
+               copies, one ``baddbmm`` forward per step for all members, loop until every
+               copy's episode has ended;
+- ``loop``     :func:`~policylab.blackbox.population.evaluate_members`: member after member,
+               a 1-copy env and an unbatched forward per step (the way a naive ES evaluates).
+
+A candidate-step is one step of one member's episode (Σ episode lengths; the batched run's
+extra steps of copies that already finished are not counted — they are its overhead). The loop
+rate does not depend on P, so for large P only the first ``--loop-members`` members are timed.
+
+Usage: ``python benchmarks/population_eval.py [--sizes 10 100 1000] [--envs CartPole-v1
+Pendulum-v1] [--hidden 32 32] [--repeats 3] [--loop-members 200]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from policylab.blackbox.params import ParamView
+from policylab.blackbox.population import (
+    DeterministicPolicy,
+    evaluate_members,
+    evaluate_population,
+    make_population_env,
+)
+from policylab.envs import make_vec
+
+
+def _time(fn, repeats: int) -> tuple[float, int]:
+    """Best wall time of ``repeats`` calls of ``fn() -> steps`` and the steps of one call."""
+    best, steps = float("inf"), 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        steps = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, steps
+
+
+def bench(env_id: str, P: int, hidden: tuple[int, ...], sigma: float, repeats: int,
+          loop_members: int, seed: int = 0) -> dict[str, float]:
+    probe = make_vec(env_id, num_envs=1)
+    torch.manual_seed(seed)
+    policy = DeterministicPolicy(probe.single_observation_space, probe.single_action_space,
+                                 hidden)
+    probe.close()
+    view = ParamView(policy)
+    rng = np.random.default_rng(seed)
+    thetas = view.get() + sigma * rng.standard_normal((P, view.dim))
+    venv = make_population_env(env_id, P, seed)
+
+    def batched() -> int:
+        return evaluate_population(venv, policy, thetas, 1, seed=seed).steps
+
+    m = min(P, loop_members)
+
+    def loop() -> int:
+        return evaluate_members(env_id, policy, thetas[:m], 1, seed=seed).steps
+
+    tb, sb = _time(batched, repeats)
+    tl, sl = _time(loop, max(1, repeats if m <= 100 else 1))
+    venv.close()
+    rb, rl = sb / tb, sl / tl
+    return {"batched": rb, "loop": rl, "ratio": rb / rl, "steps": sb, "seconds": tb}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
+    ap.add_argument("--envs", nargs="+", default=["CartPole-v1", "Pendulum-v1"])
+    ap.add_argument("--hidden", type=int, nargs="*", default=[32, 32])
+    ap.add_argument("--sigma", type=float, default=0.5, help="spread of the candidates")
+    ap.add_argument("--repeats", type=int, default=3, help="best of this many timings")
+    ap.add_argument("--loop-members", type=int, default=200,
+                    help="members the plain loop times (its rate does not depend on P)")
+    ap.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    print(f"policy: MLP {tuple(args.hidden)} tanh; one episode per member; "
+          f"torch threads {args.threads}")
+    print(f"{'env':14s} {'P':>6s} {'steps':>8s} {'batched steps/s':>16s} "
+          f"{'loop steps/s':>13s} {'ratio':>7s}")
+    for env_id in args.envs:
+        for P in args.sizes:
+            r = bench(env_id, P, tuple(args.hidden), args.sigma, args.repeats,
+                      args.loop_members)
+            print(f"{env_id:14s} {P:6d} {r['steps']:8d} {r['batched']:16,.0f} "
+                  f"{r['loop']:13,.0f} {r['ratio']:6.1f}×")
+
+
+if __name__ == "__main__":
+    main()

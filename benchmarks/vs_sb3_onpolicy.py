@@ -1,0 +1,154 @@
+"""policylab PPO against Stable-Baselines3 PPO on CartPole-v1, side by side in one process.
+
+For each library and seed it trains with the RL-Zoo tuned hyper-parameters (8 envs, n_steps 32,
+batch 256, 20 epochs, γ 0.98, λ 0.8, learning rate linear from 1e-3, clip range linear from 0.2,
+budget 1e5 steps), evaluates every ``--eval-every`` env steps with a ``--eval-episodes``
+deterministic evaluation (its time excluded), and records
+
+- training fps (env steps / training seconds, evaluation excluded),
+- env steps and training seconds until the evaluation mean first reaches ``--threshold``.
+
+Then the same for policylab's own PPO defaults. Medians over seeds and ratios are printed.
+Needs the ``bench`` extra (``pip install policylab[bench]``).
+
+    python benchmarks/vs_sb3_onpolicy.py --seeds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+ZOO = dict(num_envs=8, num_steps=32, num_minibatches=1, update_epochs=20, gamma=0.98,
+           gae_lambda=0.8, learning_rate=1e-3, anneal_lr=True, clip_eps=0.2, anneal_clip=True,
+           ent_coef=0.0)
+
+
+@dataclass
+class Result:
+    lib: str
+    seed: int
+    steps: int
+    train_s: float
+    solved_at: int | None
+    solved_s: float | None
+    compile_s: float = 0.0
+
+    @property
+    def fps(self) -> float:
+        return self.steps / self.train_s
+
+
+def run_policylab(seed: int, args: argparse.Namespace, overrides: dict) -> Result:
+    import policylab as pl
+
+    state = {"eval_s": 0.0, "next": args.eval_every, "solved": None, "solved_s": None}
+    t0 = time.perf_counter()
+
+    def callback(run) -> bool:
+        if run.timesteps < state["next"]:
+            return True
+        state["next"] += args.eval_every
+        te = time.perf_counter()
+        mean = run.make_agent().evaluate(args.eval_episodes, seed=10_000 + seed).mean()
+        state["eval_s"] += time.perf_counter() - te
+        if mean >= args.threshold and state["solved"] is None:
+            state["solved"] = run.timesteps
+            state["solved_s"] = time.perf_counter() - t0 - state["eval_s"]
+            return False
+        return True
+
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=args.budget, seed=seed,
+                     callback=callback, **overrides)
+    total = time.perf_counter() - t0 - state["eval_s"]
+    steps = int(agent.history[-1]["timesteps"])
+    return Result("policylab", seed, steps, total, state["solved"], state["solved_s"])
+
+
+def run_sb3(seed: int, args: argparse.Namespace) -> Result:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    def lin(v):
+        return lambda p: p * v
+
+    env = make_vec_env("CartPole-v1", n_envs=8, seed=seed)
+    eval_env = make_vec_env("CartPole-v1", n_envs=1, seed=10_000 + seed)
+    state = {"eval_s": 0.0, "next": args.eval_every, "solved": None, "solved_s": None}
+    t0 = time.perf_counter()
+
+    class Cb(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps < state["next"]:
+                return True
+            state["next"] += args.eval_every
+            te = time.perf_counter()
+            mean, _ = evaluate_policy(self.model, eval_env, n_eval_episodes=args.eval_episodes,
+                                      deterministic=True)
+            state["eval_s"] += time.perf_counter() - te
+            if mean >= args.threshold and state["solved"] is None:
+                state["solved"] = self.num_timesteps
+                state["solved_s"] = time.perf_counter() - t0 - state["eval_s"]
+                return False
+            return True
+
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98,
+                n_epochs=20, ent_coef=0.0, learning_rate=lin(1e-3), clip_range=lin(0.2),
+                seed=seed, device="cpu", verbose=0)
+    model.learn(total_timesteps=args.budget, callback=Cb())
+    total = time.perf_counter() - t0 - state["eval_s"]
+    return Result("sb3", seed, int(model.num_timesteps), total, state["solved"],
+                  state["solved_s"])
+
+
+def summarize(results: list[Result], label: str) -> dict[str, float]:
+    fps = statistics.median(r.fps for r in results)
+    solved = [r for r in results if r.solved_at is not None]
+    steps = statistics.median(r.solved_at for r in solved) if solved else float("nan")
+    secs = statistics.median(r.solved_s for r in solved) if solved else float("nan")
+    per = ", ".join(f"s{r.seed}: {r.fps:,.0f} fps, " + (
+        f"≥thr at {r.solved_at} steps / {r.solved_s:.1f} s" if r.solved_at else "not solved")
+        for r in results)
+    print(f"  {label:28s} median fps {fps:8,.0f} | solved {len(solved)}/{len(results)} | "
+          f"median steps {steps:8,.0f} | median train s {secs:6.2f}\n      {per}")
+    return {"fps": fps, "steps": steps, "secs": secs}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--budget", type=int, default=100_000)
+    p.add_argument("--eval-every", type=int, default=2048)
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--threshold", type=float, default=475.0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads for both libraries")
+    p.add_argument("--skip-sb3", action="store_true")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    seeds = list(range(args.seeds))
+    print(f"CartPole-v1, seeds {seeds}, torch threads {args.threads}, threshold "
+          f"{args.threshold} on {args.eval_episodes} deterministic episodes every "
+          f"{args.eval_every} steps (evaluation time excluded)")
+    print("RL-Zoo hyper-parameters:")
+    ours = summarize([run_policylab(s, args, ZOO) for s in seeds], "policylab ppo (zoo)")
+    if not args.skip_sb3:
+        sb3 = summarize([run_sb3(s, args) for s in seeds], "stable-baselines3 ppo (zoo)")
+        print(f"  ratios policylab/sb3: training fps ×{ours['fps'] / sb3['fps']:.2f}, "
+              f"train seconds to solve ×{ours['secs'] / sb3['secs']:.2f} "
+              f"(time to solve: sb3 / policylab = {sb3['secs'] / ours['secs']:.2f})")
+    print("policylab's own defaults:")
+    own = summarize([run_policylab(s, args, {}) for s in seeds], "policylab ppo (defaults)")
+    if not args.skip_sb3:
+        print(f"  time to solve, sb3 zoo / policylab defaults = {sb3['secs'] / own['secs']:.2f}")
+    np.set_printoptions(precision=3)
+
+
+if __name__ == "__main__":
+    main()

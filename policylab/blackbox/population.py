@@ -1,0 +1,255 @@
+"""Whole populations in one batched rollout.
+
+A black-box method proposes P parameter vectors θ_1 … θ_P and needs each one's return. Rather
+than P sequential rollouts, one vector env of ``P·k`` copies runs them all at once: copy
+``i`` acts with member ``m = i // k`` (its ``k = episodes_per_member`` copies are contiguous), and
+each step makes **one** batched forward for every copy. For an MLP the weights of every layer are
+stacked into ``(P, in, out)`` and applied with ``torch.baddbmm``:
+
+    h_ℓ+1[m] = act( h_ℓ[m] @ W_ℓ[m]ᵀ + b_ℓ[m] )         h_ℓ: (P, k, width_ℓ)
+
+(any other module goes through ``torch.func.vmap`` over ``functional_call``). Each copy plays one
+episode; a copy whose episode ended keeps stepping (the vector env autoresets it) but is masked
+out and no longer counted, and the loop stops once every copy has finished. The step count
+returned is the number of real episode steps, Σ episode lengths — what the run reports.
+
+:class:`DeterministicPolicy` is the policy these methods search over: an MLP whose output is the
+action (Box: clamped to [−1, 1], the vector env rescales) or action logits (Discrete: argmax).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from policylab.blackbox.params import ParamView
+from policylab.envs import VecEnv, make_vec
+from policylab.errors import EnvError
+from policylab.nn.mlp import mlp
+
+__all__ = [
+    "DeterministicPolicy",
+    "PopulationPolicy",
+    "PopulationResult",
+    "evaluate_members",
+    "evaluate_population",
+    "fitness_stats",
+    "make_population_env",
+]
+
+
+class DeterministicPolicy(nn.Module):
+    """a = f_θ(s): an MLP from observations to actions (Box) or action logits (Discrete).
+
+    Args:
+        obs_space: a Box observation space (flattened to ``obs_dim`` inputs).
+        action_space: ``Discrete(n)`` (n logits, action = argmax + start) or a 1-D ``Box`` in
+            the policy's [−1, 1] view (outputs clamped to [−1, 1]).
+        hidden: hidden widths; ``()`` is a linear policy.
+        activation: hidden activation (a name from :data:`policylab.nn.mlp.ACTIVATIONS`).
+        out_gain: orthogonal-init gain of the output layer (hidden layers use √2).
+
+    Shapes: obs ``(B, *obs_shape)`` float32 → actions ``(B,)`` long or ``(B, act_dim)`` float32.
+    """
+
+    def __init__(self, obs_space: gym.Space, action_space: gym.Space,
+                 hidden: Sequence[int] = (), activation: str = "tanh",
+                 out_gain: float = 1.0) -> None:
+        super().__init__()
+        if not isinstance(obs_space, gym.spaces.Box):
+            raise EnvError(f"unsupported observation space {obs_space}; the black-box policy "
+                           "needs a Box observation space, so flatten it first.")
+        self.obs_shape = tuple(int(s) for s in obs_space.shape)
+        self.obs_dim = int(np.prod(self.obs_shape))
+        self.discrete = isinstance(action_space, gym.spaces.Discrete)
+        if self.discrete:
+            out_dim = int(action_space.n)
+            self.action_start = int(action_space.start)
+        elif isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1:
+            out_dim = int(action_space.shape[0])
+            self.action_start = 0
+        else:
+            raise EnvError(f"unsupported action space {action_space}; the black-box policy "
+                           "supports Discrete and 1-D Box actions.")
+        self.out_dim = out_dim
+        self.net = mlp(self.obs_dim, tuple(int(h) for h in hidden), out_dim, activation,
+                       out_gain=out_gain)
+
+    def output_to_action(self, out: Tensor) -> Tensor:
+        """Network output ``(*, out_dim)`` → actions: argmax (Discrete) or clamp to [−1, 1]."""
+        if self.discrete:
+            return out.argmax(-1) + self.action_start
+        return out.clamp(-1.0, 1.0)
+
+    def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
+        """Actions for obs ``(B, *obs_shape)``; the policy is deterministic either way."""
+        with torch.no_grad():
+            return self.output_to_action(self.net(obs.reshape(*obs.shape[:1], self.obs_dim)))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.act(obs, True)
+
+
+class PopulationPolicy:
+    """P members of one architecture with stacked parameters: one batched forward for all.
+
+    ``act(obs)`` takes the observations of all ``P·k`` copies (member ``m`` owns rows
+    ``m·k … m·k + k − 1``) and returns their actions. A :class:`DeterministicPolicy` runs
+    layer by layer with ``baddbmm`` over ``(P, in, out)`` weight stacks; any other module whose
+    ``forward(obs)`` returns actions (e.g. ``ActorCritic``, deterministic) is vmapped.
+    """
+
+    def __init__(self, policy: nn.Module, thetas: np.ndarray | Tensor) -> None:
+        self.policy = policy
+        self.view = ParamView(policy)
+        stacked = self.view.unflatten(thetas)
+        self.P = int(next(iter(stacked.values())).shape[0]) if stacked else len(thetas)
+        self._layers: list[Any] | None = None
+        if isinstance(policy, DeterministicPolicy):
+            self._layers = []
+            for i, layer in enumerate(policy.net):
+                if isinstance(layer, nn.Linear):
+                    W = stacked[f"net.{i}.weight"]  # (P, out, in)
+                    b = stacked[f"net.{i}.bias"]  # (P, out)
+                    # (P, in, out) contiguous and (P, 1, out): y = b + x @ Wᵀ per member
+                    self._layers.append((W.transpose(1, 2).contiguous(), b.unsqueeze(1)))
+                else:
+                    self._layers.append(layer)  # elementwise activation, shared by all
+        else:
+            from torch.func import functional_call, vmap
+
+            buffers = dict(policy.named_buffers())
+
+            def one(params: dict[str, Tensor], x: Tensor) -> Tensor:
+                return functional_call(policy, {**params, **buffers}, (x,))
+
+            self._stacked = stacked
+            self._vmapped = vmap(one)
+
+    def act(self, obs: Tensor) -> Tensor:
+        """Actions for obs ``(P·k, *obs_shape)`` → ``(P·k,)`` long or ``(P·k, act_dim)``."""
+        N = obs.shape[0]
+        k = N // self.P
+        with torch.no_grad():
+            if self._layers is None:
+                out = self._vmapped(self._stacked, obs.reshape(self.P, k, *obs.shape[1:]))
+                return out.reshape(N, *out.shape[2:])  # (P, k, *act) → (N, *act)
+            policy = self.policy
+            assert isinstance(policy, DeterministicPolicy)
+            h = obs.reshape(self.P, k, policy.obs_dim)  # (P, k, obs_dim)
+            for layer in self._layers:
+                if isinstance(layer, tuple):
+                    Wt, b = layer
+                    h = torch.baddbmm(b, h, Wt)  # (P, k, out)
+                else:
+                    h = layer(h)
+            return policy.output_to_action(h.reshape(N, policy.out_dim))
+
+
+class PopulationResult(NamedTuple):
+    """Returns of a population. Shapes: returns (P,); episode_returns, episode_lengths (P, k)."""
+
+    returns: np.ndarray  # (P,) each member's mean undiscounted return over its k episodes
+    episode_returns: np.ndarray  # (P, k)
+    episode_lengths: np.ndarray  # (P, k) int64
+    steps: int  # Σ episode lengths: the env steps that count
+
+
+def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Tensor,
+                        episodes_per_member: int = 1, seed: int | None = None,
+                        max_episode_steps: int | None = None) -> PopulationResult:
+    """Run one episode in every copy of ``venv`` (``P·k`` copies) with member ``i // k``'s θ.
+
+    Args:
+        venv: a vector env with ``num_envs == P · episodes_per_member``.
+        policy: the architecture (its own weights are not used).
+        thetas: ``(P, dim)`` parameters, one member per row.
+        episodes_per_member: k, episodes (copies) per member.
+        seed: passed to ``venv.reset`` (None continues the env's random streams).
+        max_episode_steps: also end episodes after this many steps (None: only the env's own
+            termination and time limit).
+    """
+    thetas = np.asarray(thetas) if not isinstance(thetas, Tensor) else thetas
+    P, k = len(thetas), int(episodes_per_member)
+    N = venv.num_envs
+    if N != P * k:
+        raise EnvError(f"the population env has {N} copies but {P} members × {k} episodes "
+                       f"need {P * k}; make it with num_envs={P * k}")
+    pop = PopulationPolicy(policy, thetas)
+    obs = venv.reset(seed=seed)
+    active = np.ones(N, dtype=bool)  # (N,) still in its first episode
+    ep_ret = np.zeros(N)  # (N,) float64
+    ep_len = np.zeros(N, dtype=np.int64)  # (N,)
+    while active.any():
+        act = pop.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+        tr = venv.step(act)
+        ep_ret += np.where(active, tr.rew, 0.0)
+        ep_len += active
+        done = tr.terminated | tr.truncated
+        if max_episode_steps is not None:
+            done = done | (ep_len >= max_episode_steps)
+        active &= ~done
+        obs = tr.obs
+    ep_ret, ep_len = ep_ret.reshape(P, k), ep_len.reshape(P, k)
+    return PopulationResult(ep_ret.mean(axis=1), ep_ret, ep_len, int(ep_len.sum()))
+
+
+def evaluate_members(env: Any, policy: nn.Module, thetas: np.ndarray,
+                     episodes_per_member: int = 1, seed: int = 0,
+                     max_episode_steps: int | None = None) -> PopulationResult:
+    """The plain loop: member after member, each with its own ``k``-copy env seeded
+    ``seed + m·k`` (so copy ``j`` of member ``m`` is seeded ``seed + m·k + j`` as in a
+    ``P·k``-copy env seeded ``seed``) and one unbatched forward per step.
+
+    The reference that :func:`evaluate_population` is tested and benchmarked against.
+    """
+    view = ParamView(policy)
+    k = int(episodes_per_member)
+    rets, lens = [], []
+    venv = make_vec(env, num_envs=k, seed=seed)
+    try:
+        for m, theta in enumerate(np.asarray(thetas)):
+            view.set(theta)
+            obs = venv.reset(seed=seed + m * k)
+            active = np.ones(k, dtype=bool)
+            r, n = np.zeros(k), np.zeros(k, dtype=np.int64)
+            while active.any():
+                with torch.no_grad():
+                    a = policy.act(torch.as_tensor(obs, dtype=torch.float32), True).numpy()
+                tr = venv.step(a)
+                r += np.where(active, tr.rew, 0.0)
+                n += active
+                done = tr.terminated | tr.truncated
+                if max_episode_steps is not None:
+                    done = done | (n >= max_episode_steps)
+                active &= ~done
+                obs = tr.obs
+            rets.append(r)
+            lens.append(n)
+    finally:
+        venv.close()
+    R, L = np.stack(rets), np.stack(lens)
+    return PopulationResult(R.mean(axis=1), R, L, int(L.sum()))
+
+
+def make_population_env(env: Any, num_envs: int, seed: int) -> VecEnv:
+    """A fresh ``num_envs``-copy vector env of ``env`` (an id or factory; Box actions in
+    [−1, 1]). A ready-made :class:`VecEnv` is used as is when its size fits."""
+    if isinstance(env, VecEnv):
+        if env.num_envs != num_envs:
+            raise EnvError(f"a population of {num_envs} copies cannot run in the given VecEnv "
+                           f"of {env.num_envs}; pass the env id or a factory instead")
+        return env
+    return make_vec(env, num_envs=num_envs, seed=seed, rescale_actions=True)
+
+
+def fitness_stats(fitness: np.ndarray) -> dict[str, float]:
+    """``fitness_mean/max/min/std`` of one population's returns ``(P,)`` for ``run.log``."""
+    f = np.asarray(fitness, dtype=float)
+    return {"fitness_mean": float(f.mean()), "fitness_max": float(f.max()),
+            "fitness_min": float(f.min()), "fitness_std": float(f.std())}

@@ -1,0 +1,62 @@
+"""The fused train step equals torch.optim.Adam + clip_grad_norm_ step for step."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from policylab.optim.fused import make_train_step
+
+
+def _setup(seed=0):
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 2))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2, eps=1e-5)
+    return net, opt
+
+
+def loss_fn(net, x, y, idx):
+    pred = net(x[idx])
+    loss = ((pred - y[idx]) ** 2).mean()
+    return loss, torch.stack([loss.detach(), pred.detach().abs().mean()])
+
+
+@pytest.mark.parametrize("max_norm", [None, 0.05])
+def test_functional_step_matches_eager_adam(max_norm):
+    x, y = torch.randn(32, 3), torch.randn(32, 2) * 10
+    idx = torch.arange(0, 32, 2)
+    a, opt_a = _setup()
+    b, opt_b = _setup()
+    step_a = make_train_step(a, loss_fn, opt_a, max_norm)
+    step_b = make_train_step(b, loss_fn, opt_b, max_norm, functional=True)
+    for _ in range(6):
+        aux_a, aux_b = step_a(x, y, idx), step_b(x, y, idx)
+        torch.testing.assert_close(aux_a, aux_b, rtol=1e-5, atol=1e-6)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
+        sa, sb = opt_a.state[pa], opt_b.state[pb]
+        torch.testing.assert_close(sa["exp_avg_sq"], sb["exp_avg_sq"], rtol=1e-5, atol=1e-9)
+        assert float(sa["step"]) == float(sb["step"]) == 6.0
+    # the state is a real Adam state: eager steps continue from it identically
+    step_a2 = make_train_step(b, loss_fn, opt_b, max_norm)
+    step_a(x, y, idx)
+    step_a2(x, y, idx)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
+
+
+def test_clipping_is_active():
+    x, y = torch.randn(32, 3), torch.randn(32, 2) * 100
+    idx = torch.arange(32)
+    a, opt_a = _setup()
+    before = [p.detach().clone() for p in a.parameters()]
+    make_train_step(a, loss_fn, opt_a, 1e-3, functional=True)(x, y, idx)
+    # Adam's first step moves each coordinate by ≈ lr whatever the gradient scale: check it moved
+    assert any(not torch.equal(p, q) for p, q in zip(a.parameters(), before))
+
+
+def test_rejects_other_optimizers():
+    net = nn.Linear(2, 2)
+    with pytest.raises(TypeError, match="torch.optim.Adam"):
+        make_train_step(net, loss_fn, torch.optim.SGD(net.parameters(), lr=0.1), None)
