@@ -19,6 +19,9 @@ $(VENV)/.installed: pyproject.toml
 
 demo: venv
 	$(VENV)/bin/policylab plan maze --gamma 0.95 --out demo/maze.png
+	$(VENV)/bin/policylab train ppo CartPole-v1 --total-timesteps 100000 --seed 0 \
+		--run-dir demo/ppo-cartpole --eval-episodes 20
+	$(VENV)/bin/policylab plot demo/ppo-cartpole --out demo/ppo_cartpole.png
 
 test: venv
 	$(PY) -m pytest -q

@@ -67,7 +67,12 @@ def run_policylab(seed: int, args: argparse.Namespace, overrides: dict) -> Resul
                      callback=callback, **overrides)
     total = time.perf_counter() - t0 - state["eval_s"]
     steps = int(agent.history[-1]["timesteps"])
-    return Result("policylab", seed, steps, total, state["solved"], state["solved_s"])
+    # compilation happens in the first iteration: its excess over a typical iteration
+    h = agent.history
+    iters = [b["time"] - a["time"] for a, b in zip(h, h[1:])]
+    compile_s = max(0.0, h[0]["time"] - statistics.median(iters)) if iters else 0.0
+    return Result("policylab", seed, steps, total, state["solved"], state["solved_s"],
+                  compile_s if overrides.get("compile") else 0.0)
 
 
 def run_sb3(seed: int, args: argparse.Namespace) -> Result:
@@ -116,8 +121,10 @@ def summarize(results: list[Result], label: str) -> dict[str, float]:
     per = ", ".join(f"s{r.seed}: {r.fps:,.0f} fps, " + (
         f"≥thr at {r.solved_at} steps / {r.solved_s:.1f} s" if r.solved_at else "not solved")
         for r in results)
-    print(f"  {label:28s} median fps {fps:8,.0f} | solved {len(solved)}/{len(results)} | "
-          f"median steps {steps:8,.0f} | median train s {secs:6.2f}\n      {per}")
+    comp = statistics.median(r.compile_s for r in results)
+    comp_txt = f" | compile s {comp:5.1f} (in train s)" if comp else ""
+    print(f"  {label:30s} median fps {fps:8,.0f} | solved {len(solved)}/{len(results)} | "
+          f"median steps {steps:8,.0f} | median train s {secs:6.2f}{comp_txt}\n      {per}")
     return {"fps": fps, "steps": steps, "secs": secs}
 
 
@@ -137,16 +144,23 @@ def main(argv: list[str] | None = None) -> None:
           f"{args.threshold} on {args.eval_episodes} deterministic episodes every "
           f"{args.eval_every} steps (evaluation time excluded)")
     print("RL-Zoo hyper-parameters:")
-    ours = summarize([run_policylab(s, args, ZOO) for s in seeds], "policylab ppo (zoo)")
+    sb3 = None
     if not args.skip_sb3:
         sb3 = summarize([run_sb3(s, args) for s in seeds], "stable-baselines3 ppo (zoo)")
-        print(f"  ratios policylab/sb3: training fps ×{ours['fps'] / sb3['fps']:.2f}, "
-              f"train seconds to solve ×{ours['secs'] / sb3['secs']:.2f} "
-              f"(time to solve: sb3 / policylab = {sb3['secs'] / ours['secs']:.2f})")
+    for compile_ in (False, True):
+        label = f"policylab ppo (zoo{', compiled' if compile_ else ', eager'})"
+        ours = summarize([run_policylab(s, args, {**ZOO, "compile": compile_}) for s in seeds],
+                         label)
+        if sb3:
+            print(f"  ratio policylab/sb3 training fps ×{ours['fps'] / sb3['fps']:.2f}; "
+                  f"time to solve sb3/policylab ×{sb3['secs'] / ours['secs']:.2f}")
     print("policylab's own defaults:")
-    own = summarize([run_policylab(s, args, {}) for s in seeds], "policylab ppo (defaults)")
-    if not args.skip_sb3:
-        print(f"  time to solve, sb3 zoo / policylab defaults = {sb3['secs'] / own['secs']:.2f}")
+    for compile_ in (False, True):
+        own = summarize([run_policylab(s, args, {"compile": compile_}) for s in seeds],
+                        f"policylab ppo (defaults{', compiled' if compile_ else ''})")
+        if sb3:
+            print(f"  time to solve, sb3 zoo / policylab defaults = "
+                  f"×{sb3['secs'] / own['secs']:.2f}")
     np.set_printoptions(precision=3)
 
 

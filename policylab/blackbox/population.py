@@ -19,8 +19,8 @@ action (Box: clamped to [−1, 1], the vector env rescales) or action logits (Di
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -32,14 +32,19 @@ from policylab.envs import VecEnv, make_vec
 from policylab.errors import EnvError
 from policylab.nn.mlp import mlp
 
+if TYPE_CHECKING:
+    from policylab.run import Run
+
 __all__ = [
     "DeterministicPolicy",
+    "check_no_normalization",
     "PopulationPolicy",
     "PopulationResult",
     "evaluate_members",
     "evaluate_population",
     "fitness_stats",
     "make_population_env",
+    "run_search",
 ]
 
 
@@ -101,14 +106,21 @@ class PopulationPolicy:
     ``act(obs)`` takes the observations of all ``P·k`` copies (member ``m`` owns rows
     ``m·k … m·k + k − 1``) and returns their actions. A :class:`DeterministicPolicy` runs
     layer by layer with ``baddbmm`` over ``(P, in, out)`` weight stacks; any other module whose
-    ``forward(obs)`` returns actions (e.g. ``ActorCritic``, deterministic) is vmapped.
+    ``forward(obs)`` returns actions (e.g. ``ActorCritic``) is vmapped over its parameters.
+
+    ``act(obs, members)`` computes actions only for the members still playing (``members``
+    ``(P,)`` bool); the others get a placeholder action (0). When at most half of the members
+    in the current weight stacks are still playing, the stacks are re-gathered down to them, so
+    the forward's cost follows the live population (an MLP forward of many one-row matrices is
+    bound by reading the weights) rather than the episode of the longest-lived member.
     """
 
     def __init__(self, policy: nn.Module, thetas: np.ndarray | Tensor) -> None:
         self.policy = policy
         self.view = ParamView(policy)
+        self.P = len(thetas)
         stacked = self.view.unflatten(thetas)
-        self.P = int(next(iter(stacked.values())).shape[0]) if stacked else len(thetas)
+        self._rows = torch.arange(self.P)  # members held in the weight stacks, ascending
         self._layers: list[Any] | None = None
         if isinstance(policy, DeterministicPolicy):
             self._layers = []
@@ -131,8 +143,17 @@ class PopulationPolicy:
             self._stacked = stacked
             self._vmapped = vmap(one)
 
-    def act(self, obs: Tensor) -> Tensor:
-        """Actions for obs ``(P·k, *obs_shape)`` → ``(P·k,)`` long or ``(P·k, act_dim)``."""
+    def _compact(self, members: np.ndarray) -> None:
+        """Keep only ``members`` (``(P,)`` bool) in the weight stacks."""
+        keep = torch.from_numpy(np.flatnonzero(members[self._rows.numpy()]))
+        self._rows = self._rows[keep]
+        assert self._layers is not None
+        self._layers = [(l[0][keep], l[1][keep]) if isinstance(l, tuple) else l
+                        for l in self._layers]
+
+    def act(self, obs: Tensor, members: np.ndarray | None = None) -> Tensor:
+        """Actions for obs ``(P·k, *obs_shape)`` → ``(P·k,)`` long or ``(P·k, act_dim)``;
+        with ``members`` ``(P,)`` bool only those members' copies get real actions."""
         N = obs.shape[0]
         k = N // self.P
         with torch.no_grad():
@@ -141,14 +162,24 @@ class PopulationPolicy:
                 return out.reshape(N, *out.shape[2:])  # (P, k, *act) → (N, *act)
             policy = self.policy
             assert isinstance(policy, DeterministicPolicy)
+            if members is not None and 2 * int(members.sum()) <= len(self._rows):
+                self._compact(members)
             h = obs.reshape(self.P, k, policy.obs_dim)  # (P, k, obs_dim)
+            partial = len(self._rows) < self.P
+            if partial:
+                h = h[self._rows]  # (R, k, obs_dim), R members still held
             for layer in self._layers:
                 if isinstance(layer, tuple):
                     Wt, b = layer
-                    h = torch.baddbmm(b, h, Wt)  # (P, k, out)
+                    h = torch.baddbmm(b, h, Wt)  # (R, k, out)
                 else:
                     h = layer(h)
-            return policy.output_to_action(h.reshape(N, policy.out_dim))
+            act = policy.output_to_action(h)  # (R, k) or (R, k, act_dim)
+            if partial:
+                full = act.new_full((self.P, *act.shape[1:]), policy.action_start)
+                full[self._rows] = act
+                act = full
+            return act.reshape(N, *act.shape[2:])
 
 
 class PopulationResult(NamedTuple):
@@ -186,7 +217,8 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
     ep_ret = np.zeros(N)  # (N,) float64
     ep_len = np.zeros(N, dtype=np.int64)  # (N,)
     while active.any():
-        act = pop.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+        members = active.reshape(P, k).any(axis=1)  # (P,) members with a copy still playing
+        act = pop.act(torch.as_tensor(obs, dtype=torch.float32), members).numpy()
         tr = venv.step(act)
         ep_ret += np.where(active, tr.rew, 0.0)
         ep_len += active
@@ -253,3 +285,51 @@ def fitness_stats(fitness: np.ndarray) -> dict[str, float]:
     f = np.asarray(fitness, dtype=float)
     return {"fitness_mean": float(f.mean()), "fitness_max": float(f.max()),
             "fitness_min": float(f.min()), "fitness_std": float(f.std())}
+
+
+def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 1,
+               max_episode_steps: int | None = None,
+               metrics: Callable[[], dict[str, float]] | None = None) -> nn.Module:
+    """The loop every parameter-space method shares, until the run's step budget is spent:
+
+        θ_1…θ_P = es.ask();  R = batched returns;  es.tell(θ, R);  policy ← es.mean;  log
+
+    ``es`` speaks ask/tell and has ``popsize`` and ``mean``; ``metrics()`` adds the method's
+    own columns to each row. The population env (``popsize · episodes_per_member`` copies of
+    ``run.env_spec``) is reset each iteration with a seed drawn from ``run.np_rng``, so an
+    iteration's episodes depend only on the run's generator state: a resumed run draws the same
+    episodes as an uninterrupted one. Steps and episodes are reported with
+    ``run.add_timesteps`` / ``run.add_episodes``. Call ``run.track(policy=..., es=...)`` first.
+    """
+    view = ParamView(policy)
+    k = int(episodes_per_member)
+    # run.env (1 copy) is not stepped; resetting it lets checkpoints carry its state, so a
+    # resume restores it quietly instead of warning that episodes start afresh
+    run.env.reset()
+    venv = make_population_env(run.env_spec, es.popsize * k, run.seed)
+    try:
+        while not run.done:
+            thetas = es.ask()  # (P, dim)
+            seed = int(run.np_rng.integers(2**31 - 1))
+            res = evaluate_population(venv, policy, thetas, k, seed, max_episode_steps)
+            run.add_timesteps(res.steps)
+            run.add_episodes(res.episode_returns.ravel(), res.episode_lengths.ravel())
+            es.tell(thetas, res.returns)
+            view.set(es.mean)
+            run.log(**fitness_stats(res.returns), **(metrics() if metrics is not None else {}))
+    finally:
+        if venv is not run.env_spec:
+            venv.close()
+    return policy
+
+
+def check_no_normalization(cfg: Any) -> None:
+    """Parameter-space methods act with fixed deterministic policies: refuse the running
+    observation/reward normalization (its statistics would drift within a population)."""
+    from policylab.errors import ConfigError
+
+    for name in ("normalize_obs", "normalize_reward"):
+        if getattr(cfg, name, False):
+            algo = getattr(cfg, "algo_name", "this algorithm")
+            raise ConfigError(f"{algo} option {name}=True is not supported: a population is "
+                              f"evaluated with fixed policies; leave {name} off.")

@@ -214,25 +214,41 @@ def collect(
     """
     T, N, dev = buffer.num_steps, buffer.num_envs, buffer.device
     with torch.no_grad():
-        for t in range(T):
-            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
-            action, logp, value = act_fn(obs_t)
-            tr = venv.step(action.cpu().numpy())
-            buffer.obs[t] = obs_t
-            buffer.act[t] = action
-            buffer.logp[t] = logp
-            if value is None:
-                buffer.value[t] = 0.0
-            else:
-                buffer.value[t] = value
-            buffer.rew[t] = torch.as_tensor(tr.rew, device=dev)
-            # astype copies: transitions may be read-only views, and the flags become 0./1.
-            buffer.terminated[t] = torch.from_numpy(tr.terminated.astype(np.float32)).to(dev)
-            buffer.truncated[t] = torch.from_numpy(tr.truncated.astype(np.float32)).to(dev)
-            buffer.final_obs[t] = torch.as_tensor(tr.final_obs, device=dev)
-            if on_transition is not None:
-                on_transition(tr)
-            obs = tr.obs
+        if dev.type == "cpu":
+            # NumPy views share the tensors' memory: a NumPy assignment per field costs ~1 µs
+            # against several for a torch one, and this loop runs once per env step.
+            o, fo, a, lp, v = (buffer.obs.numpy(), buffer.final_obs.numpy(), buffer.act.numpy(),
+                               buffer.logp.numpy(), buffer.value.numpy())
+            r, te, tu = buffer.rew.numpy(), buffer.terminated.numpy(), buffer.truncated.numpy()
+            for t in range(T):
+                o[t] = obs
+                action, logp, value = act_fn(buffer.obs[t])
+                a_np = action.numpy()
+                tr = venv.step(a_np)
+                a[t] = a_np
+                lp[t] = logp.numpy()
+                v[t] = 0.0 if value is None else value.numpy()
+                r[t], te[t], tu[t], fo[t] = tr.rew, tr.terminated, tr.truncated, tr.final_obs
+                if on_transition is not None:
+                    on_transition(tr)
+                obs = tr.obs
+        else:
+            for t in range(T):
+                obs_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
+                action, logp, value = act_fn(obs_t)
+                tr = venv.step(action.cpu().numpy())
+                buffer.obs[t] = obs_t
+                buffer.act[t] = action
+                buffer.logp[t] = logp
+                buffer.value[t] = 0.0 if value is None else value
+                buffer.rew[t] = torch.as_tensor(np.asarray(tr.rew, np.float32), device=dev)
+                buffer.terminated[t] = torch.as_tensor(tr.terminated.astype(np.float32), device=dev)
+                buffer.truncated[t] = torch.as_tensor(tr.truncated.astype(np.float32), device=dev)
+                buffer.final_obs[t] = torch.as_tensor(np.asarray(tr.final_obs, np.float32),
+                                                      device=dev)
+                if on_transition is not None:
+                    on_transition(tr)
+                obs = tr.obs
         if value_fn is None:
             buffer.next_value.zero_()
         else:

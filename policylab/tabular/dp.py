@@ -351,10 +351,10 @@ def _union_graph(mdp: TabularMDP) -> sp.csr_matrix:
 
 
 def _finish(mdp: TabularMDP, V: np.ndarray, k: int, residuals: list[float],
-            converged: bool, policy: np.ndarray | None = None) -> PlanResult:
+            converged: bool) -> PlanResult:
+    """The result of an iterate V: Q = one backup of V and its greedy policy."""
     Q = np.ascontiguousarray(bellman_backup(mdp, V))
-    pi = greedy_policy(Q, current=policy)
-    return PlanResult(V=V, Q=Q, policy=pi, iterations=k,
+    return PlanResult(V=V, Q=Q, policy=greedy_policy(Q), iterations=k,
                       residuals=np.asarray(residuals, dtype=np.float64), converged=converged)
 
 

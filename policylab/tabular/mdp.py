@@ -230,8 +230,9 @@ class TabularMDP:
             γ ∉ [0, 1]. The message names the offending action/state.
 
     Attributes:
-        gamma (float), R (S, A), initial (S,), P_stacked (CSR (A·S, S)), num_states,
-        num_actions, absorbing (S,) bool.
+        gamma (float), R (S, A), R_flat (A·S,) = R transposed and flattened (action-major, to
+        match the rows of P_stacked), initial (S,), P_stacked (CSR (A·S, S)), num_states,
+        num_actions, absorbing (S,) bool. Arrays are read-only; do not modify P_stacked.
     """
 
     def __init__(self, P: Any, R: Any, gamma: float, initial: Any = None) -> None:
@@ -290,8 +291,7 @@ class TabularMDP:
 
     def replace(self, *, gamma: float | None = None, initial: Any = None) -> TabularMDP:
         """A copy with another γ and/or ρ0 that shares P and R (no re-validation of P)."""
-        out = copy.copy(self)
-        out.__dict__.pop("absorbing", None)
+        out = copy.copy(self)        # cached properties depend on P and R only: still valid
         if gamma is not None:
             out.gamma = _check_gamma(gamma)
         if initial is not None:

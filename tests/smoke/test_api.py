@@ -128,3 +128,21 @@ def test_run_dir_has_csv_columns(tmp_path):
         assert col in header
     files = {p.name for p in (tmp_path / "r" / "checkpoint").iterdir()}
     assert {"config.json", "policy.safetensors", "optimizers.pt", "manifest.json"} <= files
+
+
+def test_observation_normalization_travels_with_the_agent(tmp_path):
+    agent = pl.train("ppo", "Pendulum-v1", total_timesteps=256, seed=0, normalize_obs=True,
+                     normalize_reward=True, **TINY)
+    assert set(agent.normalization) == {"obs_mean", "obs_var", "epsilon", "clip"}
+    rets = agent.evaluate(n_episodes=2, seed=3)
+    agent.save(tmp_path / "a")
+    again = pl.load(tmp_path / "a")
+    np.testing.assert_array_equal(again.normalization["obs_mean"],
+                                  agent.normalization["obs_mean"])
+    np.testing.assert_array_equal(again.evaluate(n_episodes=2, seed=3), rets)
+    obs = np.array([0.5, 0.5, 1.0])
+    z = (obs - agent.normalization["obs_mean"]) / np.sqrt(agent.normalization["obs_var"] + 1e-8)
+    expect = agent.policy.act(torch.as_tensor(np.clip(z, -10, 10)[None], dtype=torch.float32),
+                              True).numpy()[0]
+    np.testing.assert_allclose(agent.predict(obs), 2.0 * np.clip(expect, -1, 1), rtol=1e-5,
+                               atol=1e-6)

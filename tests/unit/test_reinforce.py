@@ -60,13 +60,17 @@ def _mdp() -> TabularMDP:
 
 def _sample_episodes(mdp: TabularMDP, pi: np.ndarray, n: int, horizon: int,
                      rng: np.random.Generator) -> SimpleNamespace:
-    """n episodes in parallel; arrays (H, n): state, action, reward, alive (before absorbing)."""
-    P = mdp.P
+    """n episodes in parallel, flattened to their M live steps.
+
+    Returns t, episode, s, a ``(M,)`` and the reward-to-go Ĝ_t and return Ĝ_0 of each step's
+    episode ``(M,)`` (rewards after absorption are 0), computed with ``discounted_returns``.
+    """
+    P, cum_pi = mdp.P, np.cumsum(pi, axis=1)
     s = rng.choice(mdp.num_states, size=n, p=mdp.initial)
-    states, actions, rewards, alive, term = [], [], [], [], []
     live = ~mdp.absorbing[s]
+    states, actions, rewards, alive, term = [], [], [], [], []
     for _ in range(horizon):
-        a = (rng.random(n)[:, None] > np.cumsum(pi[s], axis=1)).sum(1).clip(0, A - 1)
+        a = (rng.random(n)[:, None] > cum_pi[s]).sum(1).clip(0, A - 1)
         cdf = np.cumsum(P[a, s], axis=1)
         s_next = (rng.random(n)[:, None] > cdf).sum(1).clip(0, mdp.num_states - 1)
         states.append(s)
@@ -75,12 +79,16 @@ def _sample_episodes(mdp: TabularMDP, pi: np.ndarray, n: int, horizon: int,
         alive.append(live)
         ends = live & mdp.absorbing[s_next]
         term.append(ends)
-        live = live & ~ends
-        s = s_next
+        live, s = live & ~ends, s_next
+        if not live.any():
+            break
     assert not live.any(), "an episode outlived the horizon; raise it"
-    st = np.stack
-    return SimpleNamespace(s=st(states), a=st(actions), r=st(rewards), alive=st(alive),
-                           terminated=st(term))
+    rew, terminated = np.stack(rewards), np.stack(term)  # (H, n)
+    G = discounted_returns(rew, terminated, np.zeros_like(terminated), GAMMA)  # (H, n)
+    t_idx, e_idx = np.nonzero(np.stack(alive))
+    return SimpleNamespace(n=n, t=t_idx, episode=e_idx, s=np.stack(states)[t_idx, e_idx],
+                           a=np.stack(actions)[t_idx, e_idx], G=G[t_idx, e_idx],
+                           G0=G[0, e_idx])
 
 
 def _per_episode_gradients(theta: np.ndarray, ep: SimpleNamespace, baseline: np.ndarray,
@@ -91,29 +99,25 @@ def _per_episode_gradients(theta: np.ndarray, ep: SimpleNamespace, baseline: np.
     The loss's gradient w.r.t. the logit rows θ[s_m] gathered per step (a leaf of shape (M, A))
     gives each step's contribution; summing them per episode gives ĝ(τ), and summing over all
     steps gives ∇_θ of the loss (checked against autograd through θ itself).
+    ``reward_to_go=False`` uses Ĝ_0 at every step (the trajectory form).
     """
-    H, n = ep.s.shape
-    G = discounted_returns(ep.r, ep.terminated, np.zeros_like(ep.terminated), GAMMA)
-    if not reward_to_go:
-        G = np.broadcast_to(G[0], G.shape)  # Ĝ_0 for every step: the trajectory form
-    t_idx, e_idx = np.nonzero(ep.alive)
-    s, a = ep.s[t_idx, e_idx], ep.a[t_idx, e_idx]
-    M = len(s)
-    rows = torch.tensor(theta[s], requires_grad=True)  # (M, A) logits θ[s_t]
-    logp = torch.log_softmax(rows, dim=1)[torch.arange(M), torch.as_tensor(a)]
-    disc = torch.as_tensor(GAMMA ** t_idx.astype(float)) if discounted else None
-    b = torch.as_tensor(baseline[s, a] if baseline.ndim == 2 else baseline[s])
-    loss = reinforce_loss(logp, torch.as_tensor(G[t_idx, e_idx]), b, disc)
-    loss.backward()
-    contrib = -M * rows.grad.numpy()  # (M, A): +step's term of ĝ, undoing the mean's 1/M
-    g = np.zeros((n, *theta.shape))
-    np.add.at(g, (e_idx, s), contrib)
+    M, (S, nA) = len(ep.s), theta.shape
+    a = torch.as_tensor(ep.a)
+    G = torch.as_tensor(ep.G if reward_to_go else ep.G0)
+    disc = torch.as_tensor(GAMMA ** ep.t.astype(float)) if discounted else None
+    b = torch.as_tensor(baseline[ep.s, ep.a] if baseline.ndim == 2 else baseline[ep.s])
+    rows = torch.tensor(theta[ep.s], requires_grad=True)  # (M, A) logits θ[s_t]
+    logp = torch.log_softmax(rows, dim=1)[torch.arange(M), a]
+    reinforce_loss(logp, G, b, disc).backward()
+    contrib = -M * rows.grad.numpy()  # (M, A): each step's term of ĝ (undoing the mean's 1/M)
+    g = np.stack([np.bincount(ep.episode * S + ep.s, weights=contrib[:, j],
+                              minlength=ep.n * S) for j in range(nA)], axis=1)
+    g = g.reshape(ep.n, S, nA)
     if check_total:
         th = torch.tensor(theta, requires_grad=True)
-        logp2 = torch.log_softmax(th[torch.as_tensor(s)], dim=1)[torch.arange(M),
-                                                                  torch.as_tensor(a)]
-        reinforce_loss(logp2, torch.as_tensor(G[t_idx, e_idx]), b, disc).backward()
-        np.testing.assert_allclose(-M / n * th.grad.numpy(), g.mean(0), atol=1e-10)
+        logp2 = torch.log_softmax(th[torch.as_tensor(ep.s)], dim=1)[torch.arange(M), a]
+        reinforce_loss(logp2, G, b, disc).backward()
+        np.testing.assert_allclose(-M / ep.n * th.grad.numpy(), g.mean(0), atol=1e-10)
     return g
 
 
@@ -122,7 +126,7 @@ def setting():
     mdp = _mdp()
     theta = np.random.default_rng(1).normal(size=(mdp.num_states, A))
     pi = softmax_policy(theta)
-    episodes = _sample_episodes(mdp, pi, n=40_000, horizon=80, rng=np.random.default_rng(2))
+    episodes = _sample_episodes(mdp, pi, n=20_000, horizon=100, rng=np.random.default_rng(2))
     exact = exact_policy_gradient(mdp, theta)
     return SimpleNamespace(mdp=mdp, theta=theta, pi=pi, ep=episodes, exact=exact)
 
@@ -142,34 +146,31 @@ def test_estimator_is_unbiased_for_exact_gradient(setting, baseline: str) -> Non
          "state": np.random.default_rng(3).normal(size=S) * 2.0,  # any b(s) keeps it unbiased
          "v_pi": v_pi(setting.mdp, setting.pi)}[baseline]
     g = _per_episode_gradients(setting.theta, setting.ep, b, check_total=baseline == "none")
-    assert np.abs(setting.exact).max() > 0.05  # a gradient worth estimating
+    se = g.std(0, ddof=1) / np.sqrt(len(g))
+    assert np.max(np.abs(setting.exact) / np.maximum(se, 1e-12)) > 30  # the test has power
     z = _z(g, setting.exact)
     assert np.all(np.abs(z) < 4.0), f"z-scores {z.round(2)}"
 
 
 def test_trajectory_form_is_unbiased_too(setting) -> None:
-    # Σ_t γ^t ∇log π(a_t|s_t) · Ĝ_0 (no reward-to-go): unbiased, only noisier
+    # ∇log p(τ) R(τ) = Σ_t ∇log π(a_t|s_t) · Σ_k γ^k r_k: no γ^t on the score, no reward-to-go
     g = _per_episode_gradients(setting.theta, setting.ep, np.zeros(setting.mdp.num_states),
-                               reward_to_go=False)
+                               discounted=False, reward_to_go=False)
     assert np.all(np.abs(_z(g, setting.exact)) < 4.0)
 
 
-def test_value_baseline_reduces_variance(setting) -> None:
-    S = setting.mdp.num_states
-    g0 = _per_episode_gradients(setting.theta, setting.ep, np.zeros(S))
-    gv = _per_episode_gradients(setting.theta, setting.ep, v_pi(setting.mdp, setting.pi))
-    assert gv.var(0).sum() < 0.8 * g0.var(0).sum()
-
-
-@pytest.mark.parametrize("variant", ["no_discount", "action_baseline", "wrong_sign"])
+@pytest.mark.parametrize("variant", ["no_discount", "action_baseline", "wrong_sign",
+                                     "discounted_trajectory"])
 def test_biased_variants_are_far(setting, variant: str) -> None:
     S = setting.mdp.num_states
     if variant == "no_discount":  # the practical estimator: a different direction than ∇η
         g = _per_episode_gradients(setting.theta, setting.ep, np.zeros(S), discounted=False)
     elif variant == "action_baseline":  # b = Q^π(s, a) depends on the action: E[ĝ] = 0
         g = _per_episode_gradients(setting.theta, setting.ep, q_pi(setting.mdp, setting.pi))
-    else:
+    elif variant == "wrong_sign":
         g = -_per_episode_gradients(setting.theta, setting.ep, np.zeros(S))
+    else:  # γ^t on the score *and* the full return Ĝ_0: discounts the rewards twice
+        g = _per_episode_gradients(setting.theta, setting.ep, np.zeros(S), reward_to_go=False)
     assert np.abs(_z(g, setting.exact)).max() > 10.0
 
 

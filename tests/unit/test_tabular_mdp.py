@@ -259,6 +259,17 @@ def test_env_is_reproducible_truncates_and_one_hot() -> None:
     assert [t for _, _, t in first] == [False, False, True]
 
 
+@pytest.mark.parametrize("one_hot", [False, True])
+def test_env_passes_the_gymnasium_checker(one_hot: bool) -> None:
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                 # any checker warning fails the test
+        check_env(chain().to_env(horizon=5, one_hot=one_hot), skip_render_check=True)
+
+
 def test_env_errors() -> None:
     env = chain().to_env()
     with pytest.raises(EnvError, match="before reset"):

@@ -1,0 +1,83 @@
+"""CEM — the cross-entropy method for policy search (Szita & Lőrincz 2006; rllab, Duan et al. 2016).
+
+A diagonal Gaussian over the parameters θ of a deterministic policy. Each iteration draws
+``popsize`` candidates, plays ``episodes_per_member`` episodes with each (all candidates in one
+batched rollout), keeps the ``elite_frac`` best by mean return and refits the Gaussian to them:
+
+    θ_i ~ N(μ, diag(s_t²)),   s_t² = σ² + σ_extra² · max(1 − t / t_decay, 0)
+    μ ← mean(θ_elite),        σ ← std(θ_elite)
+
+The policy the agent acts with is the mean μ. The optimizer is
+:class:`policylab.blackbox.CEM`; defaults are rllab's (100 samples, top 5 %, init std 1,
+extra std 1 decaying over 100 iterations).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from policylab.blackbox.cem import CEM
+from policylab.blackbox.params import ParamView
+from policylab.blackbox.population import DeterministicPolicy, check_no_normalization, run_search
+from policylab.config import BaseConfig, in_range, non_negative, positive
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 1_000_000
+    """Environment steps to train for (Σ episode lengths over all candidates)."""
+    popsize: int = 100
+    """Candidates per iteration (rllab: 100)."""
+    elite_frac: float = 0.05
+    """Fraction of the candidates kept as the elite (rllab: top 5 %)."""
+    init_std: float = 1.0
+    """Initial σ of every parameter."""
+    extra_std: float = 1.0
+    """σ_extra: std of the extra sampling noise, decaying linearly to 0."""
+    extra_decay_time: float = 100.0
+    """t_decay: iterations over which the extra variance decays to 0."""
+    episodes_per_member: int = 1
+    """Episodes each candidate plays; its fitness is their mean return."""
+    max_episode_steps: int | None = None
+    """Cut episodes after this many steps (None: the env's own time limit)."""
+    hidden: tuple[int, ...] = ()
+    """Hidden layer sizes of the deterministic policy (() is linear)."""
+    activation: str = "tanh"
+    """Hidden activation."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "popsize", "init_std", "episodes_per_member")
+        non_negative(self, "extra_std", "extra_decay_time")
+        in_range(self, "elite_frac", 0.0, 1.0, lo_open=True)
+        if self.max_episode_steps is not None:
+            positive(self, "max_episode_steps")
+        check_no_normalization(self)
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> DeterministicPolicy:
+    return DeterministicPolicy(observation_space, action_space, cfg.hidden, cfg.activation)
+
+
+def train(cfg: Config, run: Run) -> DeterministicPolicy:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    es = CEM(ParamView(policy).get(), init_std=cfg.init_std, popsize=cfg.popsize,
+             elite_frac=cfg.elite_frac, extra_std=cfg.extra_std,
+             extra_decay_time=cfg.extra_decay_time, rng=run.np_rng)
+    run.track(policy=policy, es=es)
+
+    def metrics() -> dict[str, float]:
+        return {"elite_return_mean": float(np.mean(es.elite_fitness)),
+                "std_mean": float(es.std.mean()),
+                "sampling_std_mean": float(es.sampling_std.mean())}
+
+    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics)
+
+
+register("cem", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Szita & Lőrincz 2006; Duan et al. 2016",
+         summary="cross-entropy method: diagonal Gaussian over parameters, elite refit")

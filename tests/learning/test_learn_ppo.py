@@ -1,0 +1,31 @@
+"""PPO learning thresholds (slow): fixed seed, fixed step budget, 20-episode deterministic eval."""
+
+from __future__ import annotations
+
+import pytest
+
+import policylab as pl
+
+pytestmark = pytest.mark.slow
+
+# Pendulum: a short effective horizon (γ 0.9), 2048-step batches, small minibatches, and
+# normalized observations and rewards (RL-Zoo's Pendulum settings without gSDE).
+PENDULUM = dict(num_envs=8, num_steps=256, gamma=0.9, gae_lambda=0.95, learning_rate=1e-3,
+                update_epochs=10, num_minibatches=32, normalize_obs=True, normalize_reward=True)
+
+
+def test_ppo_solves_cartpole_with_defaults():
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=100_000, seed=0, num_threads=1)
+    assert agent.evaluate(n_episodes=20, seed=123).mean() >= 475
+
+
+def test_ppo_kl_penalty_variant_learns_cartpole():
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=100_000, seed=0, num_threads=1,
+                     loss="kl")
+    assert agent.evaluate(n_episodes=20, seed=123).mean() >= 400
+
+
+def test_ppo_pendulum():
+    agent = pl.train("ppo", "Pendulum-v1", total_timesteps=200_000, seed=0, num_threads=1,
+                     **PENDULUM)
+    assert agent.evaluate(n_episodes=20, seed=123).mean() >= -250
