@@ -59,8 +59,8 @@ class Config(BaseConfig):
     """Decay clip_eps linearly to 0 over training (RL-Zoo style)."""
     kl_target: float = 0.01
     """d_targ of the adaptive KL penalty (loss='kl')."""
-    kl_beta: float = 1.0
-    """Initial KL coefficient β (loss='kl')."""
+    kl_beta: float = 0.1
+    """Initial KL coefficient β (loss='kl'); it adapts within a few iterations."""
     clip_vloss: bool = False
     """Clip the value update to ±clip_eps around the old value estimate."""
     norm_adv: bool = True

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import policylab as pl
+from policylab.errors import ConfigError
 
 
 def _params(agent):
@@ -65,6 +66,6 @@ def test_resume_equals_uninterrupted(tmp_path, algo, env, kw):
 def test_resume_rejects_changed_options(tmp_path):
     pl.train("ppo", "CartPole-v1", total_timesteps=256, seed=0, run_dir=tmp_path / "r",
              num_envs=2, num_steps=128)
-    with pytest.raises(pl.errors.ConfigError if hasattr(pl, "errors") else Exception,
+    with pytest.raises(ConfigError,
                        match="keeps its saved config"):
         pl.train("ppo", resume=tmp_path / "r", learning_rate=1.0)

@@ -22,7 +22,7 @@ def test_ppo_solves_cartpole_with_defaults():
 def test_ppo_kl_penalty_variant_learns_cartpole():
     agent = pl.train("ppo", "CartPole-v1", total_timesteps=100_000, seed=0, num_threads=1,
                      loss="kl")
-    assert agent.evaluate(n_episodes=20, seed=123).mean() >= 400
+    assert agent.evaluate(n_episodes=20, seed=123).mean() >= 475
 
 
 def test_ppo_pendulum():

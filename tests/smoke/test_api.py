@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import policylab as pl
-from policylab.errors import CheckpointError, ConfigError, EnvError
+from policylab.errors import CheckpointError, ConfigError, EnvError, PolicylabError
 
 TINY = dict(num_envs=2, num_steps=32, update_epochs=1)
 
@@ -146,3 +146,22 @@ def test_observation_normalization_travels_with_the_agent(tmp_path):
                               True).numpy()[0]
     np.testing.assert_allclose(agent.predict(obs), 2.0 * np.clip(expect, -1, 1), rtol=1e-5,
                                atol=1e-6)
+
+
+def test_progress_bar_and_multi_seed_plot(tmp_path, capsys):
+    from policylab.plotting import load_curve, plot_learning_curves
+
+    dirs = []
+    for seed in (0, 1):
+        d = tmp_path / f"s{seed}"
+        pl.train("ppo", "CartPole-v1", total_timesteps=512, seed=seed, run_dir=d, progress=True,
+                 **TINY)
+        dirs.append(d)
+    assert "ppo" in capsys.readouterr().err  # the bar's description went to stderr
+    xs, ys = load_curve(dirs[0])
+    assert len(xs) == len(ys) > 0 and np.all(np.diff(xs) > 0)
+    out = plot_learning_curves(dirs, tmp_path / "curve.png")
+    assert out.stat().st_size > 5000
+    with pytest.raises(PolicylabError,
+                       match="has no column"):
+        plot_learning_curves(dirs, tmp_path / "x.png", y="nope")
