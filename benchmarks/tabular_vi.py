@@ -97,6 +97,11 @@ def bench_size(size: float, args: argparse.Namespace, have_mtb: bool,
         return value_iteration(mdp, tol=0.0, max_iter=k, strict=False)
 
     row["ours"], ours = per_sweep(ours_k, K, args.repeat)
+    # the bare kernel both libraries spend most of a sweep in: y += P_stacked x over all A·S rows
+    P, x, y = mdp.P_stacked, np.ones(S), np.zeros(mdp.P_stacked.shape[0])
+    t, _ = best_of(lambda: P @ x if _dp._CSR_MATVEC is None else _dp._CSR_MATVEC(
+        P.shape[0], P.shape[1], P.indptr, P.indices, P.data, x, y), args.repeat * K)
+    row["matvec"] = t
     saved = _dp._CSR_MATVEC
     _dp._CSR_MATVEC = None                           # the public-API path, for comparison
     try:
@@ -173,19 +178,19 @@ def main(argv: list[str] | None = None) -> int:
         return "—" if a is None or b is None else f"{a / b:6.1f}x"
 
     print()
-    head = (f"{'states':>10} {'nnz':>11} {'build s':>8} {'ours ms':>9} {'public':>9} "
-            f"{'mdptbx ms':>9} {'mdptbx/ours':>11} {'python ms':>10} {'py/ours':>8} "
-            f"{'max|ΔV|':>8}")
+    head = (f"{'states':>10} {'nnz':>11} {'build s':>8} {'matvec':>9} {'ours ms':>9} "
+            f"{'public':>9} {'mdptbx ms':>9} {'mdptbx/ours':>11} {'python ms':>10} "
+            f"{'py/ours':>8} {'max|ΔV|':>8}")
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['S']:>10,} {r['nnz']:>11,} {r['build']:>8.2f} {ms(r['ours'])} "
+        print(f"{r['S']:>10,} {r['nnz']:>11,} {r['build']:>8.2f} {ms(r['matvec'])} {ms(r['ours'])} "
               f"{ms(r['public'])} {ms(r.get('mtb'))} {ratio(r.get('mtb'), r['ours']):>11} "
               f"{ms(r.get('python')):>10} {ratio(r.get('python'), r['ours']):>8} "
               f"{r.get('agree', float('nan')):>8.1e}")
-    print("(ms per Bellman sweep. ours: policylab's in-place kernel; public: policylab with "
-          "scipy's public A @ x instead; max|ΔV|: policylab vs pymdptoolbox V after the same "
-          "sweeps)")
+    print("(ms per Bellman sweep. matvec: the bare CSR kernel y += P x over all A·S rows, which "
+          "both libraries run every sweep; ours: policylab; public: policylab with scipy's "
+          "public A @ x; max|ΔV|: policylab vs pymdptoolbox V after the same sweeps)")
     conv = [r for r in rows if "ours_total" in r]
     if conv:
         print()

@@ -185,12 +185,9 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                     help="runs with the same label form one mean ± std curve")
     pl.set_defaults(func=cmd_plot)
 
-    try:
-        from policylab.tabular import cli as tabular_cli
+    from policylab.tabular import cli as tabular_cli
 
-        tabular_cli.register(sub)
-    except ImportError:  # pragma: no cover - tabular ships with the package
-        pass
+    tabular_cli.register(sub)
     return p
 
 
