@@ -121,7 +121,7 @@ def summarize(results: list[Result], label: str) -> dict[str, float]:
     per = ", ".join(f"s{r.seed}: {r.fps:,.0f} fps, " + (
         f"≥thr at {r.solved_at} steps / {r.solved_s:.1f} s" if r.solved_at else "not solved")
         for r in results)
-    comp = statistics.median(r.compile_s for r in results)
+    comp = max(r.compile_s for r in results)  # paid once per process: the first seed
     comp_txt = f" | compile s {comp:5.1f} (in train s)" if comp else ""
     print(f"  {label:30s} median fps {fps:8,.0f} | solved {len(solved)}/{len(results)} | "
           f"median steps {steps:8,.0f} | median train s {secs:6.2f}{comp_txt}\n      {per}")

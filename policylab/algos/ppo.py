@@ -193,7 +193,8 @@ def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
 
 def train(cfg: Config, run: Run) -> ActorCritic:
     policy = build_policy(cfg, run.observation_space, run.action_space)
-    opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    # fused: one kernel per step for all parameters (the eager path; compile replaces it)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate, eps=1e-5, fused=True)
     run.track(policy=policy, optimizer=opt)
     loss_fn = partial(ppo_loss, loss_kind=cfg.loss, norm_adv=cfg.norm_adv,
                       clip_vloss=cfg.clip_vloss, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef)
