@@ -130,7 +130,8 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     from policylab import __version__
 
     p = argparse.ArgumentParser(
-        prog="policylab", allow_abbrev=False, description="Reinforcement learning: plan, train, evaluate, plot.")
+        prog="policylab", allow_abbrev=False,
+        description="Reinforcement learning: plan, train, evaluate, plot.")
     p.add_argument("--version", action="version", version=f"policylab {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -138,7 +139,8 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_algorithms)
 
     t = sub.add_parser(
-        "train", allow_abbrev=False, help="train an agent (policylab train ALGO --help lists its options)",
+        "train", allow_abbrev=False,
+        help="train an agent (policylab train ALGO --help lists its options)",
         description="Train ALGO on ENV. Options of the algorithm's config are flags too; "
                     "`policylab train ALGO --help` lists them with their defaults.")
     t.add_argument("algo", help="algorithm name (see `policylab algorithms`)")

@@ -20,12 +20,11 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, collect, normalize
+from policylab.data import RolloutBuffer, collect, explained_variance, normalize
 from policylab.nn import ActorCritic
 from policylab.registry import register
 from policylab.run import Run
@@ -151,9 +150,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         obs = collect(run.env, buf, obs, policy.act_value, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)  # Â (n-step when λ = 1), V^targ = Â + V
         stats = update(cfg, policy, opt, buf)
-        yv, v = buf.v_target.flatten(), buf.value.flatten()
-        var_y = torch.var(yv)
-        stats["explained_variance"] = float(1 - torch.var(yv - v) / var_y) if var_y > 0 else np.nan
+        stats["explained_variance"] = explained_variance(buf.value, buf.v_target)
         stats["learning_rate"] = opt.param_groups[0]["lr"]
         run.log(**stats)
     return policy

@@ -20,11 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import partial
 
-import numpy as np
 import torch
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, collect
+from policylab.data import RolloutBuffer, collect, explained_variance
 from policylab.nn import ActorCritic
 from policylab.optim.fused import make_train_step
 from policylab.registry import register
@@ -220,9 +219,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             elif stats["approx_kl"] < cfg.kl_target / 1.5:
                 run.extra["kl_beta"] /= 2.0
             stats["kl_beta"] = run.extra["kl_beta"]
-        yv, v = buf.v_target.flatten(), buf.value.flatten()
-        var_y = torch.var(yv)
-        stats["explained_variance"] = float(1 - torch.var(yv - v) / var_y) if var_y > 0 else np.nan
+        stats["explained_variance"] = explained_variance(buf.value, buf.v_target)
         stats["learning_rate"] = opt.param_groups[0]["lr"]
         run.log(**stats)
     return policy

@@ -31,7 +31,14 @@ import torch
 from torch import Tensor
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, collect, discounted_returns, minibatches, normalize
+from policylab.data import (
+    RolloutBuffer,
+    collect,
+    discounted_returns,
+    explained_variance,
+    minibatches,
+    normalize,
+)
 from policylab.nn import ActorCritic
 from policylab.registry import register
 from policylab.run import Run
@@ -292,10 +299,8 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         if cfg.baseline == "none":
             stats["v_loss"] = stats["explained_variance"] = np.nan
         else:
-            err, var_g = buf.adv.flatten(), torch.var(G.flatten())
-            stats["v_loss"] = float(0.5 * (err ** 2).mean())  # of the b used for Â
-            stats["explained_variance"] = (float(1 - torch.var(err) / var_g) if var_g > 0
-                                           else np.nan)
+            stats["v_loss"] = float(0.5 * (buf.adv ** 2).mean())  # of the b used for Â
+            stats["explained_variance"] = explained_variance(G - buf.adv, G)
         stats["learning_rate"] = opt.param_groups[0]["lr"]
         run.log(**stats)
     return policy

@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from policylab.algos.trpo import explained_variance, fit_critic, frozen, mean_kl, surrogate
+from policylab.algos.trpo import fit_critic, frozen, mean_kl, surrogate
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, collect, normalize
+from policylab.data import RolloutBuffer, collect, explained_variance, normalize
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
 from policylab.nn.mlp import ACTIVATIONS

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, collect, minibatches, normalize
+from policylab.data import RolloutBuffer, collect, explained_variance, minibatches, normalize
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic, Distribution
 from policylab.nn.mlp import ACTIVATIONS
@@ -128,14 +128,6 @@ def frozen(dist: Distribution) -> Distribution:
 def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
     """½ E[(V_φ(s) − V^targ)²].  Shapes: value, v_target ``(B,)``."""
     return 0.5 * (value - v_target).square().mean()
-
-
-def explained_variance(value: Tensor, v_target: Tensor) -> float:
-    """1 − Var[V^targ − V] / Var[V^targ] (1: perfect critic, ≤ 0: no better than a constant);
-    NaN when the targets are constant."""
-    y, v = v_target.flatten(), value.flatten()
-    var_y = torch.var(y)
-    return float(1.0 - torch.var(y - v) / var_y) if var_y > 0 else float("nan")
 
 
 # ----------------------------------------------------------------------------- update

@@ -1,6 +1,6 @@
 """policylab.data: returns and GAE, rollout storage."""
 
-from policylab.data.returns import discounted_returns, gae, normalize
+from policylab.data.returns import discounted_returns, explained_variance, gae, normalize
 from policylab.data.rollout import Batch, RolloutBuffer, collect, minibatches
 
 __all__ = [
@@ -8,6 +8,7 @@ __all__ = [
     "RolloutBuffer",
     "collect",
     "discounted_returns",
+    "explained_variance",
     "gae",
     "minibatches",
     "normalize",

@@ -147,3 +147,11 @@ def normalize(adv: Array, eps: float = 1e-8) -> Array:
     if isinstance(adv, np.ndarray):
         return (adv - adv.mean()) / (adv.std() + eps)
     return (adv - adv.mean()) / (adv.std(correction=0) + eps)
+
+
+def explained_variance(value: Tensor, v_target: Tensor) -> float:
+    """1 − Var[V^targ − V] / Var[V^targ]: 1 for a perfect critic, ≤ 0 for one no better than a
+    constant; NaN when the targets are constant.  Shapes: any, flattened."""
+    y, v = v_target.flatten(), value.flatten()
+    var_y = torch.var(y)
+    return float(1.0 - torch.var(y - v) / var_y) if var_y > 0 else float("nan")

@@ -141,3 +141,13 @@ def test_normalize() -> None:
     assert isinstance(z, np.ndarray)
     np.testing.assert_allclose(z, y.numpy(), rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(normalize(torch.tensor([3.0])), torch.tensor([0.0]))
+
+
+def test_explained_variance_cases():
+    from policylab.data import explained_variance
+
+    y = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert explained_variance(y, y) == 1.0
+    assert abs(explained_variance(torch.full_like(y, y.mean()), y)) < 1e-6  # a constant guess
+    assert explained_variance(-y, y) < 0
+    assert np.isnan(explained_variance(y, torch.ones(4)))
