@@ -40,8 +40,9 @@ def _algo_flags(parser: argparse.ArgumentParser, algo: str) -> None:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         is_bool = isinstance(default, bool)
         group.add_argument(
-            "--" + f.name.replace("_", "-"), dest=f.name, default=None, metavar=None
-            if is_bool else "V", nargs="?" if is_bool else None, const="true" if is_bool else None,
+            "--" + f.name.replace("_", "-"), dest=f.name, default=None,
+            metavar="BOOL" if is_bool else "V", nargs="?" if is_bool else None,
+            const="true" if is_bool else None,
             help=f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%"))
 
 
