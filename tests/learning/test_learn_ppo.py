@@ -29,3 +29,16 @@ def test_ppo_pendulum():
     agent = pl.train("ppo", "Pendulum-v1", total_timesteps=200_000, seed=0, num_threads=1,
                      **PENDULUM)
     assert agent.evaluate(n_episodes=20, seed=123).mean() >= -250
+
+
+def test_compiled_train_step_follows_the_eager_one():
+    """compile=True runs the same maths: after one iteration of 20 minibatch steps the
+    parameters agree with the eager path to float32 rounding."""
+    import torch
+
+    kw = dict(num_envs=8, num_steps=32, num_minibatches=1, update_epochs=20, seed=0,
+              total_timesteps=256)
+    eager = pl.train("ppo", "CartPole-v1", compile=False, **kw).policy.state_dict()
+    comp = pl.train("ppo", "CartPole-v1", compile=True, **kw).policy.state_dict()
+    for k in eager:
+        torch.testing.assert_close(comp[k], eager[k], rtol=1e-3, atol=1e-4)
