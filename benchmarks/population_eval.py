@@ -1,8 +1,8 @@
 """Candidate-steps per second: batched population evaluation vs a plain loop over members.
 
-A black-box method evaluates P parameter vectors per iteration. For each task and population
-size P this times, on the same P candidates (θ = θ_0 + σ·N(0, I) around a freshly initialised
-:class:`~policylab.blackbox.population.DeterministicPolicy`):
+A black-box method evaluates P parameter vectors per iteration. For each task, population
+size P and population centre this times, on the same P candidates θ = θ_c + σ·N(0, I) of a
+:class:`~policylab.blackbox.population.DeterministicPolicy`:
 
 - ``batched``  :func:`~policylab.blackbox.population.evaluate_population`: one vector env of P
                copies, one ``baddbmm`` forward per step for all members, loop until every
@@ -10,12 +10,18 @@ size P this times, on the same P candidates (θ = θ_0 + σ·N(0, I) around a fr
 - ``loop``     :func:`~policylab.blackbox.population.evaluate_members`: member after member,
                a 1-copy env and an unbatched forward per step (the way a naive ES evaluates).
 
+Centres (``--centers``): ``init`` is a freshly initialised policy (σ = 0.5: mostly short,
+unequal CartPole episodes — the batched loop runs until its longest member ends, the worst case
+for batching); ``trained`` is the mean of a short CEM run on the task (σ = 0.1: what a
+population looks like once learning works; on CartPole most members then play the full 500
+steps).
+
 A candidate-step is one step of one member's episode (Σ episode lengths; the batched run's
 extra steps of copies that already finished are not counted — they are its overhead). The loop
 rate does not depend on P, so for large P only the first ``--loop-members`` members are timed.
 
 Usage: ``python benchmarks/population_eval.py [--sizes 10 100 1000] [--envs CartPole-v1
-Pendulum-v1] [--hidden 32 32] [--repeats 3] [--loop-members 200]``
+Pendulum-v1] [--centers init trained] [--hidden 32 32] [--repeats 3] [--loop-members 200]``
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import time
 import numpy as np
 import torch
 
+import policylab as pl
 from policylab.blackbox.params import ParamView
 from policylab.blackbox.population import (
     DeterministicPolicy,
@@ -34,6 +41,9 @@ from policylab.blackbox.population import (
     make_population_env,
 )
 from policylab.envs import make_vec
+
+SIGMA = {"init": 0.5, "trained": 0.1}
+"""Spread of the candidates around each centre."""
 
 
 def _time(fn, repeats: int) -> tuple[float, int]:
@@ -46,16 +56,26 @@ def _time(fn, repeats: int) -> tuple[float, int]:
     return best, steps
 
 
-def bench(env_id: str, P: int, hidden: tuple[int, ...], sigma: float, repeats: int,
-          loop_members: int, seed: int = 0) -> dict[str, float]:
-    probe = make_vec(env_id, num_envs=1)
-    torch.manual_seed(seed)
-    policy = DeterministicPolicy(probe.single_observation_space, probe.single_action_space,
-                                 hidden)
-    probe.close()
+def centre(env_id: str, kind: str, hidden: tuple[int, ...], train_steps: int,
+           seed: int = 0) -> tuple[DeterministicPolicy, np.ndarray]:
+    """The policy architecture and θ_c: its initial weights, or a short CEM run's mean."""
+    if kind == "trained":
+        agent = pl.train("cem", env_id, total_timesteps=train_steps, seed=seed, hidden=hidden)
+        policy = agent.policy
+    else:
+        probe = make_vec(env_id, num_envs=1)
+        torch.manual_seed(seed)
+        policy = DeterministicPolicy(probe.single_observation_space,
+                                     probe.single_action_space, hidden)
+        probe.close()
+    return policy, ParamView(policy).get()
+
+
+def bench(env_id: str, P: int, policy: DeterministicPolicy, theta_c: np.ndarray, sigma: float,
+          repeats: int, loop_members: int, seed: int = 0) -> dict[str, float]:
     view = ParamView(policy)
     rng = np.random.default_rng(seed)
-    thetas = view.get() + sigma * rng.standard_normal((P, view.dim))
+    thetas = theta_c + sigma * rng.standard_normal((P, view.dim))
     venv = make_population_env(env_id, P, seed)
 
     def batched() -> int:
@@ -70,31 +90,38 @@ def bench(env_id: str, P: int, hidden: tuple[int, ...], sigma: float, repeats: i
     tl, sl = _time(loop, max(1, repeats if m <= 100 else 1))
     venv.close()
     rb, rl = sb / tb, sl / tl
-    return {"batched": rb, "loop": rl, "ratio": rb / rl, "steps": sb, "seconds": tb}
+    return {"batched": rb, "loop": rl, "ratio": rb / rl, "steps": sb, "seconds": tb,
+            "mean_len": sb / P}
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--envs", nargs="+", default=["CartPole-v1", "Pendulum-v1"])
+    ap.add_argument("--centers", nargs="+", default=["init", "trained"],
+                    choices=["init", "trained"])
     ap.add_argument("--hidden", type=int, nargs="*", default=[32, 32])
-    ap.add_argument("--sigma", type=float, default=0.5, help="spread of the candidates")
+    ap.add_argument("--train-steps", type=int, default=300_000,
+                    help="CEM budget of the 'trained' centre")
     ap.add_argument("--repeats", type=int, default=3, help="best of this many timings")
     ap.add_argument("--loop-members", type=int, default=200,
                     help="members the plain loop times (its rate does not depend on P)")
     ap.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    print(f"policy: MLP {tuple(args.hidden)} tanh; one episode per member; "
-          f"torch threads {args.threads}")
-    print(f"{'env':14s} {'P':>6s} {'steps':>8s} {'batched steps/s':>16s} "
+    hidden = tuple(args.hidden)
+    print(f"policy: MLP {hidden} tanh; one episode per member; torch threads {args.threads}")
+    print(f"{'env':12s} {'centre':8s} {'P':>5s} {'mean len':>8s} {'batched steps/s':>16s} "
           f"{'loop steps/s':>13s} {'ratio':>7s}")
     for env_id in args.envs:
-        for P in args.sizes:
-            r = bench(env_id, P, tuple(args.hidden), args.sigma, args.repeats,
-                      args.loop_members)
-            print(f"{env_id:14s} {P:6d} {r['steps']:8d} {r['batched']:16,.0f} "
-                  f"{r['loop']:13,.0f} {r['ratio']:6.1f}×")
+        for kind in args.centers:
+            policy, theta_c = centre(env_id, kind, hidden, args.train_steps)
+            sigma = SIGMA[kind]
+            for P in args.sizes:
+                r = bench(env_id, P, policy, theta_c, sigma, args.repeats, args.loop_members)
+                print(f"{env_id:12s} {kind:8s} {P:5d} {r['mean_len']:8.1f} "
+                      f"{r['batched']:16,.0f} {r['loop']:13,.0f} {r['ratio']:6.1f}×",
+                      flush=True)
 
 
 if __name__ == "__main__":

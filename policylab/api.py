@@ -36,11 +36,16 @@ def train(algo: str, env: Any = None, total_timesteps: int | None = None, seed: 
             ``total_timesteps`` may change.
         checkpoint_every: iterations between checkpoints (0: only at the end).
         progress: show a rich progress bar with live return and fps.
-        num_threads: ``torch.set_num_threads`` for this process (None leaves it).
+        num_threads: PyTorch and BLAS threads for this process (None leaves them).
         callback: called after every iteration with the :class:`Run`; return False to stop.
     """
     if num_threads is not None:
         torch.set_num_threads(int(num_threads))
+        # SciPy/NumPy's BLAS pool too: on a busy machine its threads can make a small solve
+        # (REPS's dual, a ridge fit) tens of times slower.
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(int(num_threads))
     reader = None
     if resume is not None:
         reader = ckpt.CheckpointReader(resume)

@@ -1,9 +1,11 @@
-"""Shared test settings: one PyTorch thread (fast for small nets, and deterministic)."""
+"""Shared test settings: one PyTorch and BLAS thread (fast for small problems, deterministic)."""
 
 import os
 
-import matplotlib
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: small solves, no pool
+
+import matplotlib  # noqa: E402
+import torch  # noqa: E402
 
 matplotlib.use("Agg")
 torch.set_num_threads(1)

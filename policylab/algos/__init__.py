@@ -1,3 +1,15 @@
 """One file per algorithm; importing this package registers them all."""
 
-from policylab.algos import a2c, ppo, reinforce, tnpg, trpo  # noqa: F401
+from policylab.algos import (  # noqa: F401
+    a2c,
+    cem,
+    cmaes,
+    pgpe,
+    ppo,
+    random,
+    reinforce,
+    reps,
+    rwr,
+    tnpg,
+    trpo,
+)

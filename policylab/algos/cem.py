@@ -44,7 +44,7 @@ class Config(BaseConfig):
     """Episodes each candidate plays; its fitness is their mean return."""
     max_episode_steps: int | None = None
     """Cut episodes after this many steps (None: the env's own time limit)."""
-    hidden: tuple[int, ...] = ()
+    hidden: tuple[int, ...] = (8,)
     """Hidden layer sizes of the deterministic policy (() is linear)."""
     activation: str = "tanh"
     """Hidden activation."""

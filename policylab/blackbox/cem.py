@@ -36,7 +36,10 @@ def elite_indices(fitness: np.ndarray, n_elite: int) -> np.ndarray:
 
 
 def cem_fit(elite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Maximum-likelihood diagonal Gaussian of the elite: (mean, std).  Shapes: (m, dim) → (dim,)."""
+    """Maximum-likelihood diagonal Gaussian of the elite: (mean, std).
+
+    Shapes: elite (m, dim) → two (dim,) arrays.
+    """
     return elite.mean(axis=0), elite.std(axis=0)
 
 

@@ -120,17 +120,23 @@ class CMAES:
     def state_dict(self) -> dict[str, Any]:
         """Every array / scalar attribute of the strategy's adaptive parts (see module doc)."""
         attrs: dict[str, Any] = {}
+        fortran: list[str] = []
         for path, prefix in _STATE_OBJECTS:
             obj = _resolve(self.es, path)
             if obj is None:
                 continue
             for k, v in vars(obj).items():
                 if isinstance(v, np.ndarray) and v.dtype != object:
-                    attrs[prefix + k] = v.copy()
+                    attrs[prefix + k] = v.copy(order="K")
+                    if v.ndim > 1 and v.flags.f_contiguous and not v.flags.c_contiguous:
+                        fortran.append(prefix + k)
                 elif isinstance(v, (bool, int, float, np.bool_, np.integer, np.floating)):
                     attrs[prefix + k] = v.item() if isinstance(v, np.generic) else v
         weights = np.asarray(list(self.es.sp.weights), dtype=np.float64)
-        return {"cma_version": cma.__version__, "attrs": attrs, "weights": weights}
+        # memory layout matters for exactness: B from eigh is column-major, and a BLAS
+        # product over a row-major copy sums in another order (differences of 1 ulp)
+        return {"cma_version": cma.__version__, "attrs": attrs, "weights": weights,
+                "fortran_order": fortran}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("cma_version") != cma.__version__:
@@ -141,10 +147,14 @@ class CMAES:
 
         es = self._new_strategy()
         es.sp.weights[:] = [float(w) for w in np.asarray(state["weights"])]
+        fortran = set(state.get("fortran_order", []))
         for key, value in state["attrs"].items():
             path, _, name = key.rpartition(".")
             obj = _resolve(es, path)
-            if obj is not None:
-                setattr(obj, name, np.array(value) if isinstance(value, np.ndarray) else value)
+            if obj is None:
+                continue
+            if isinstance(value, np.ndarray):
+                value = np.array(value, order="F" if key in fortran else "C")
+            setattr(obj, name, value)
         es.timer = ElapsedWCTime()  # cma makes it on the first ask (countiter == 0) only
         self.es = es

@@ -22,7 +22,8 @@ search distribution in the (μ, C) coordinates has the closed-form inverse produ
 
 (checked against the explicit Fisher matrix in the tests), so with symmetric pairs
 
-    Δμ = α_μ · mean_n Cᵀz_n (r⁺_n − r⁻_n)/2,    ΔC = α_C · mean_n ((r⁺_n + r⁻_n)/2 − b)(triu(Y_n) − ½ diag(Y_n)) C
+    Δμ = α_μ · mean_n Cᵀz_n (r⁺_n − r⁻_n)/2
+    ΔC = α_C · mean_n ((r⁺_n + r⁻_n)/2 − b)(triu(Y_n) − ½ diag(Y_n)) C
 
 **Fitness shaping** (``fitness_shaping``): ``"ranks"`` (centred ranks in [−½, ½] over the whole
 population, b = 0: invariant to any monotone change of the return, the usual choice in modern
@@ -96,15 +97,19 @@ def npgpe_natural_gradient(z: np.ndarray, C: np.ndarray, r_plus: np.ndarray,
 
 def shape_pairs(fitness: np.ndarray, shaping: str, baseline: float, best: float
                 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
-    """Shaped symmetric-pair fitness for the update: (r⁺ − r⁻)/2-scaled and (r̄ − b)-scaled
-    terms are returned as ``(r_plus, r_minus, b, mu_scale, sigma_scale)`` with which
-    :func:`pgpe_gradient` / :func:`npgpe_natural_gradient` are multiplied per pair.
+    """The returns as the update uses them: ``(r_plus, r_minus, b, mu_scale, sigma_scale)``.
 
-    ``fitness`` ``(2n,)`` holds the n plus-members then the n minus-members. ``"ranks"``:
-    centred ranks, b = 0; ``"none"``: raw values, b = ``baseline``; ``"normalized"``: raw
-    values, b = ``baseline`` and the per-pair scales 1/(m − (r⁺ + r⁻)/2) and 1/(m − b) with
-    m = ``best`` (Sehnke et al. 2010's reward normalisation; ``2m − r⁺ − r⁻`` is written as
-    2(m − r̄)).  Shapes: mu_scale, sigma_scale (n,).
+    ``fitness`` ``(2n,)`` holds the n plus-members, then the n minus-members. The μ-term of pair
+    n is multiplied by ``mu_scale[n]`` and its σ-term by ``sigma_scale[n]`` (ones unless
+    ``"normalized"``):
+
+    - ``"ranks"``: centred ranks over all 2n, b = 0;
+    - ``"none"``: raw returns, b = ``baseline``;
+    - ``"normalized"`` (Sehnke et al. 2010): raw returns, b = ``baseline``,
+      mu_scale = 1/(m − (r⁺ + r⁻)/2) (i.e. (r⁺ − r⁻)/2 over (2m − r⁺ − r⁻)/2) and
+      sigma_scale = 1/(m − b), m = ``best`` (the best return seen so far).
+
+    Shapes: r_plus, r_minus, mu_scale, sigma_scale (n,).
     """
     f = np.asarray(fitness, dtype=np.float64)
     n = len(f) // 2
@@ -189,7 +194,7 @@ class PGPE(_PairedES):
     """
 
     def __init__(self, mean: np.ndarray, sigma_init: float = 1.0, n_pairs: int = 25,
-                 learning_rate: float = 0.2, sigma_learning_rate: float = 0.1,
+                 learning_rate: float = 2.0, sigma_learning_rate: float = 0.2,
                  fitness_shaping: str = "ranks", baseline_decay: float = 0.9,
                  sigma_max_change: float = 0.2, rng: np.random.Generator | None = None) -> None:
         super().__init__(mean, n_pairs, fitness_shaping, baseline_decay, rng)
@@ -240,7 +245,7 @@ class NPGPE(_PairedES):
     """
 
     def __init__(self, mean: np.ndarray, sigma_init: float = 1.0, n_pairs: int = 25,
-                 learning_rate: float = 1.0, sigma_learning_rate: float = 0.1,
+                 learning_rate: float = 2.0, sigma_learning_rate: float = 0.2,
                  fitness_shaping: str = "ranks", baseline_decay: float = 0.9,
                  rng: np.random.Generator | None = None) -> None:
         super().__init__(mean, n_pairs, fitness_shaping, baseline_decay, rng)

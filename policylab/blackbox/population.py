@@ -45,7 +45,23 @@ __all__ = [
     "fitness_stats",
     "make_population_env",
     "run_search",
+    "stacked_mlp",
 ]
+
+
+def stacked_mlp(layers: Sequence[Any], h: Tensor) -> Tensor:
+    """An MLP forward for P members at once: ``layers`` holds ``(Wt (P, in, out), b (P, 1, out))``
+    pairs for the linear layers and shared elementwise modules for the activations.
+
+    Shapes: h ``(P, k, in)`` → ``(P, k, out)``.
+    """
+    for layer in layers:
+        if isinstance(layer, tuple):
+            Wt, b = layer
+            h = torch.baddbmm(b, h, Wt)  # h[m] @ W[m]ᵀ + b[m] for every member m
+        else:
+            h = layer(h)
+    return h
 
 
 class DeterministicPolicy(nn.Module):
@@ -94,7 +110,12 @@ class DeterministicPolicy(nn.Module):
     def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
         """Actions for obs ``(B, *obs_shape)``; the policy is deterministic either way."""
         with torch.no_grad():
-            return self.output_to_action(self.net(obs.reshape(*obs.shape[:1], self.obs_dim)))
+            # the batched kernel with one member: bit-identical to a member of a population
+            # (nn.Linear's addmm may round differently, which chaotic tasks amplify)
+            layers = [(l.weight.T.contiguous().unsqueeze(0), l.bias.view(1, 1, -1))
+                      if isinstance(l, nn.Linear) else l for l in self.net]
+            h = stacked_mlp(layers, obs.reshape(1, obs.shape[0], self.obs_dim))
+            return self.output_to_action(h[0])
 
     def forward(self, obs: Tensor) -> Tensor:
         return self.act(obs, True)
@@ -168,13 +189,7 @@ class PopulationPolicy:
             partial = len(self._rows) < self.P
             if partial:
                 h = h[self._rows]  # (R, k, obs_dim), R members still held
-            for layer in self._layers:
-                if isinstance(layer, tuple):
-                    Wt, b = layer
-                    h = torch.baddbmm(b, h, Wt)  # (R, k, out)
-                else:
-                    h = layer(h)
-            act = policy.output_to_action(h)  # (R, k) or (R, k, act_dim)
+            act = policy.output_to_action(stacked_mlp(self._layers, h))  # (R, k) or (R, k, act_dim)
             if partial:
                 full = act.new_full((self.P, *act.shape[1:]), policy.action_start)
                 full[self._rows] = act

@@ -20,17 +20,10 @@ import pytest
 import torch
 
 from policylab.algos import reinforce
-from policylab.algos.reinforce import (
-    Config,
-    EpisodeClock,
-    LinearFeatureBaseline,
-    build_policy,
-    reinforce_loss,
-    ridge_fit,
-    time_features,
-)
+from policylab.algos.reinforce import Config, build_policy, reinforce_loss
 from policylab.config import build_config
 from policylab.data import discounted_returns
+from policylab.data.baselines import EpisodeClock, LinearFeatureBaseline, ridge_fit, time_features
 from policylab.errors import ConfigError
 from policylab.tabular import TabularMDP, exact_policy_gradient
 from policylab.tabular.exact import q_pi, softmax_policy, v_pi

@@ -1,0 +1,79 @@
+"""CMA-ES — covariance matrix adaptation evolution strategy for policy search (Hansen &
+Ostermeier 2001; Hansen 2016), through Hansen's ``cma`` package.
+
+A full Gaussian θ ~ N(m, σ²C) over the parameters of a deterministic policy. Each iteration
+draws λ candidates (all evaluated in one batched rollout), and ``cma`` moves m to the weighted
+recombination of the best μ = λ/2, adapts σ by cumulative step-size adaptation (path p_σ) and C
+by the rank-one (path p_c) and rank-μ updates:
+
+    m ← Σ_i w_i θ_{i:λ}
+    C ← (1 − c_1 − c_μ) C + c_1 p_c p_cᵀ + c_μ Σ_i w_i y_{i:λ} y_{i:λ}ᵀ,   y = (θ − m_old)/σ
+    σ ← σ · exp((c_σ/d_σ)(‖p_σ‖ / E‖N(0, I)‖ − 1))
+
+The policy the agent acts with is m. The optimizer is :class:`policylab.blackbox.CMAES`, which
+wraps ``cma.CMAEvolutionStrategy`` (not a rewrite) and checkpoints it without pickle.
+rllab's default σ_0 = 1 (Duan et al. 2016); λ defaults to ``cma``'s 4 + ⌊3 ln dim⌋.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from policylab.blackbox.cmaes import CMAES
+from policylab.blackbox.params import ParamView
+from policylab.blackbox.population import DeterministicPolicy, check_no_normalization, run_search
+from policylab.config import BaseConfig, positive
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 1_000_000
+    """Environment steps to train for (Σ episode lengths over all candidates)."""
+    sigma0: float = 1.0
+    """Initial step size σ_0 (rllab: 1)."""
+    popsize: int | None = None
+    """λ, candidates per iteration (None: cma's default 4 + ⌊3 ln dim⌋)."""
+    diagonal: bool = False
+    """Adapt only a diagonal covariance (sep-CMA-ES: linear cost for large policies)."""
+    episodes_per_member: int = 1
+    """Episodes each candidate plays; its fitness is their mean return."""
+    max_episode_steps: int | None = None
+    """Cut episodes after this many steps (None: the env's own time limit)."""
+    hidden: tuple[int, ...] = (8,)
+    """Hidden layer sizes of the deterministic policy (() is linear)."""
+    activation: str = "tanh"
+    """Hidden activation."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "sigma0", "episodes_per_member")
+        for name in ("popsize", "max_episode_steps"):
+            if getattr(self, name) is not None:
+                positive(self, name)
+        check_no_normalization(self)
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> DeterministicPolicy:
+    return DeterministicPolicy(observation_space, action_space, cfg.hidden, cfg.activation)
+
+
+def train(cfg: Config, run: Run) -> DeterministicPolicy:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    es = CMAES(ParamView(policy).get(), sigma0=cfg.sigma0, popsize=cfg.popsize,
+               diagonal=cfg.diagonal, rng=run.np_rng)
+    run.track(policy=policy, es=es)
+
+    def metrics() -> dict[str, float]:
+        return {"sigma": es.sigma, "std_mean": float(es.sigma * np.sqrt(np.diag(es.C)).mean()),
+                "popsize": es.popsize}
+
+    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics)
+
+
+register("cmaes", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Hansen & Ostermeier 2001; Duan et al. 2016",
+         summary="CMA-ES through the cma package: full-covariance Gaussian over parameters")

@@ -1,0 +1,188 @@
+"""RWR — reward-weighted regression (Peters & Schaal 2007; Dayan & Hinton 1997), in rllab's
+episodic batch form (Duan et al. 2016).
+
+Policy search as weighted maximum likelihood (an EM step): collect a batch with the stochastic
+policy π_old, weight every sampled action by a non-negative transform u of how good it was, then
+fit the policy to the re-weighted actions,
+
+    θ ← argmax_θ Σ_t u_t log π_θ(a_t|s_t) / Σ_t u_t.
+
+"How good" is the advantage Â_t = Ĝ_t − b(s_t) of the discounted return to go Ĝ_t over rllab's
+linear time-feature baseline b (or Ĝ_t itself with ``baseline='none'``). Weights
+(``weighting``):
+
+    'shift':  u_t = Â_t − min_k Â_k                (rllab: shifted by the iteration's minimum)
+    'exp':    u_t = exp(β (Â_t − max_k Â_k) / std(Â))   (the exponential transform of RWR)
+
+Both are non-negative and invariant to adding a constant to every Â (and to rescaling them).
+The fit is ``fit_iters`` iterations of L-BFGS on the weighted negative log-likelihood, as rllab
+does (or Adam epochs with ``optimizer='adam'``).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.config import BaseConfig, in_range, one_of, positive
+from policylab.data import RolloutBuffer, collect, discounted_returns, minibatches
+from policylab.data.baselines import EpisodeClock, LinearFeatureBaseline
+from policylab.nn import ActorCritic
+from policylab.registry import register
+from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 200_000
+    """Environment steps to train for, summed over all environment copies."""
+    num_envs: int = 8
+    """Parallel environment copies."""
+    num_steps: int = 250
+    """Steps per copy per iteration; the batch is num_envs·num_steps transitions."""
+    gamma: float = 0.99
+    """Discount factor γ of the return to go Ĝ_t."""
+    baseline: str = "linear"
+    """b(s_t): 'linear' (rllab's time-feature baseline, ridge-fitted each batch) or 'none'."""
+    weighting: str = "shift"
+    """u(Â): 'shift' (Â − min Â, rllab) or 'exp' (exp(β (Â − max Â) / std Â))."""
+    beta: float = 1.0
+    """β of weighting='exp' (larger: greedier weights)."""
+    optimizer: str = "lbfgs"
+    """Weighted maximum-likelihood fit: 'lbfgs' (rllab) or 'adam'."""
+    fit_iters: int = 50
+    """L-BFGS iterations (optimizer='lbfgs') or Adam epochs (optimizer='adam') per batch."""
+    learning_rate: float = 1e-3
+    """Adam step size (optimizer='adam'); L-BFGS starts at step 1 with a line search."""
+    batch_size: int = 500
+    """Adam minibatch size (optimizer='adam')."""
+    linear_reg: float = 1e-5
+    """Initial ridge coefficient of the linear baseline."""
+    hidden: tuple[int, ...] = (32, 32)
+    """Hidden layer sizes of the policy MLP."""
+    activation: str = "tanh"
+    """Hidden activation."""
+    log_std_init: float = 0.0
+    """Initial log-std of the Gaussian policy (Box actions)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "num_envs", "num_steps", "beta", "fit_iters", "learning_rate",
+                 "batch_size", "linear_reg")
+        in_range(self, "gamma", 0.0, 1.0)
+        one_of(self, "baseline", ("linear", "none"))
+        one_of(self, "weighting", ("shift", "exp"))
+        one_of(self, "optimizer", ("lbfgs", "adam"))
+
+
+# ----------------------------------------------------------------------------- weights and loss
+def rwr_weights(adv: Tensor, weighting: str = "shift", beta: float = 1.0) -> Tensor:
+    """u_t ≥ 0, normalised to mean 1 (all ones when every Â_t is equal).
+
+        'shift':  u = Â − min Â
+        'exp':    u = exp(β (Â − max Â) / std Â)
+
+    Invariant to Â → Â + c (and Â → kÂ, k > 0).  Shapes: (B,) → (B,).
+    """
+    if weighting == "shift":
+        u = adv - adv.min()
+    elif weighting == "exp":
+        std = adv.std(correction=0)
+        u = torch.exp(beta * (adv - adv.max()) / std) if std > 0 else torch.ones_like(adv)
+    else:
+        raise ValueError(f"weighting={weighting!r}; use 'shift' or 'exp'")
+    total = u.sum()
+    return u * (len(u) / total) if total > 0 else torch.ones_like(adv)
+
+
+def weighted_nll(logp: Tensor, weights: Tensor) -> Tensor:
+    """−Σ u_t log π_θ(a_t|s_t) / Σ u_t, the weighted maximum-likelihood loss.  Shapes: (B,)."""
+    return -(weights * logp).sum() / weights.sum()
+
+
+# ----------------------------------------------------------------------------- update
+def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
+               weights: Tensor) -> float:
+    """Maximise the weighted log-likelihood of the batch: ``fit_iters`` L-BFGS iterations
+    (strong-Wolfe line search) or Adam epochs.  Returns the final loss.
+
+    Shapes: obs (B, *obs_shape), act (B, *act_shape), weights (B,).
+    """
+    params = policy.actor_parameters()
+    if cfg.optimizer == "lbfgs":
+        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.fit_iters,
+                                line_search_fn="strong_wolfe")
+
+        def closure() -> Tensor:
+            opt.zero_grad(set_to_none=True)
+            loss = weighted_nll(policy.dist(obs).log_prob(act), weights)
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+    else:
+        opt = torch.optim.Adam(params, lr=cfg.learning_rate)
+        for _ in range(cfg.fit_iters):
+            for idx in minibatches(len(weights), cfg.batch_size):
+                loss = weighted_nll(policy.dist(obs[idx]).log_prob(act[idx]), weights[idx])
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+    with torch.no_grad():
+        return float(weighted_nll(policy.dist(obs).log_prob(act), weights))
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                       activation=cfg.activation, critic=False, log_std_init=cfg.log_std_init)
+
+
+def train(cfg: Config, run: Run) -> ActorCritic:
+    policy = build_policy(cfg, run.observation_space, run.action_space)
+    obs_shape = tuple(run.observation_space.shape)
+    lin = LinearFeatureBaseline(int(np.prod(obs_shape)), cfg.linear_reg)
+    clock = EpisodeClock(cfg.num_envs)
+    run.track(policy=policy, linear_baseline=lin, episode_clock=clock)
+    buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
+                                   run.action_space)
+    T, N = cfg.num_steps, cfg.num_envs
+    obs = run.env.reset()
+    while not run.done:
+        obs = collect(run.env, buf, obs, policy.act_value, on_transition=clock.on_transition)
+        t = clock.pop().reshape(T * N)
+        flat_obs = buf.obs.reshape(T * N, *obs_shape)
+        flat_next = buf.final_obs.reshape(T * N, *obs_shape).numpy()
+        if cfg.baseline == "linear":
+            b = torch.from_numpy(lin.predict(flat_obs.numpy(), t).reshape(T, N)).float()
+        else:
+            b = torch.zeros(T, N)
+        # Ĝ_t = Σ_k γ^{k−t} r_k, bootstrapped from the baseline where the batch cuts an episode
+        boot = torch.from_numpy(lin.predict(flat_next, t + 1).reshape(T, N)).float()
+        G = discounted_returns(buf.rew, buf.terminated, buf.truncated, cfg.gamma,
+                               boot if cfg.baseline == "linear" else None)
+        adv = (G - b).reshape(T * N)  # Â_t = Ĝ_t − b(s_t)
+        weights = rwr_weights(adv, cfg.weighting, cfg.beta)
+        act = buf.act.reshape(T * N, *buf.act.shape[2:])
+        with torch.no_grad():
+            # a detached *copy*: log_std is a view of the parameter that the fit moves
+            old = copy.deepcopy(policy.dist(flat_obs).detach())
+        loss = fit_policy(cfg, policy, flat_obs, act, weights)
+        with torch.no_grad():
+            new = policy.dist(flat_obs)
+            kl = float(old.kl(new).mean())
+            entropy = float(new.entropy().mean())
+        if cfg.baseline == "linear":
+            lin.fit(flat_obs.numpy(), t, G.reshape(T * N).numpy())  # for the next batch
+        ess = float(weights.sum() ** 2 / (weights ** 2).sum())
+        run.log(weighted_nll=loss, kl=kl, entropy=entropy, weight_ess=ess / len(weights))
+    return policy
+
+
+register("rwr", Config, build_policy, train, action_spaces=("discrete", "box"),
+         paper="Peters & Schaal 2007; Duan et al. 2016",
+         summary="reward-weighted regression: weighted max-likelihood fit, min-shifted returns")
