@@ -28,30 +28,10 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from policylab.errors import CheckpointError
+from policylab.io import _UMASK, atomic_write_bytes, atomic_write_text  # noqa: F401 (re-export)
 
 MANIFEST = "manifest.json"
 FORMAT = 1
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Text version of :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, text.encode())
 
 
 # ---------------------------------------------------------------------------- encoders
@@ -91,6 +71,7 @@ def write_dir(path: str | Path, files: Mapping[str, bytes]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_UMASK)
         manifest = {"format": FORMAT, "files": {}}
         for name, data in files.items():
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)

@@ -89,7 +89,9 @@ def plot_learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *,
         ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     ax.set_xlabel(x.replace("_", " "))
     ax.set_ylabel(y.replace("_", " "))
-    ax.set_title(title or "learning curve (mean ± std over runs)")
+    several = any(len(c) > 1 for c in groups.values())
+    ax.set_title(title or ("learning curve (mean ± std over runs)" if several
+                           else "learning curve"))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import textwrap
 from collections.abc import Mapping
 from pathlib import Path
@@ -39,6 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from policylab.errors import MDPError
+from policylab.io import atomic_write_bytes
 from policylab.tabular.mdp import TabularMDP
 
 __all__ = ["GridWorld", "BUILTIN_MAPS", "ACTION_NAMES", "ARROWS", "SAND_REWARD", "TRAP_REWARD"]
@@ -77,20 +77,6 @@ G...
 SXXXXXXXXXXG
 """,
 }
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write through a temporary file in the same directory, then os.replace (atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class GridWorld:
@@ -402,5 +388,5 @@ class GridWorld:
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
         out = Path(path)
-        _atomic_write(out, buf.getvalue())
+        atomic_write_bytes(out, buf.getvalue())
         return out

@@ -86,3 +86,15 @@ def test_pickle_payload_is_refused(tmp_path):
 def test_object_arrays_refused():
     with pytest.raises(TypeError, match="without pickle"):
         ckpt.encode_arrays({"o": np.array([object()])})
+
+
+def test_written_files_get_the_usual_mode(tmp_path):
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    ckpt.atomic_write_text(tmp_path / "f.txt", "x")
+    assert stat.S_IMODE((tmp_path / "f.txt").stat().st_mode) == 0o666 & ~umask
+    ckpt.write_dir(tmp_path / "c", _files())
+    assert stat.S_IMODE((tmp_path / "c").stat().st_mode) == 0o777 & ~umask
