@@ -141,7 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=float, nargs="+", default=[1e4, 1e5, 1e6],
                     help="approximate state counts (rounded to n²)")
-    ap.add_argument("--slip", type=float, default=0.1, help="slip probability (default: 0.1)")
+    ap.add_argument("--slip", type=float, default=0.0,
+                    help="slip probability (default: 0, deterministic moves: the 4-nnz-per-state "
+                         "gridworld the memory-floor estimate assumes; try 0.1 for 12 nnz)")
     ap.add_argument("--gamma", type=float, default=0.99, help="discount (default: 0.99)")
     ap.add_argument("--sweeps", type=int, default=20, help="sweeps per timing (default: 20)")
     ap.add_argument("--repeat", type=int, default=3, help="timings to take the best of")
