@@ -1,7 +1,7 @@
 """Value iteration on large sparse gridworlds: policylab against pymdptoolbox and plain Python.
 
-    python benchmarks/tabular_vi.py                       # 10^4, 10^5, 10^6 states, slip 0.1
-    python benchmarks/tabular_vi.py --slip 0 --sizes 1e6  # deterministic moves only
+    python benchmarks/tabular_vi.py                       # 10^4, 10^5, 10^6 states, deterministic
+    python benchmarks/tabular_vi.py --slip 0.1            # slippery moves: 3x the non-zeros
 
 Each MDP is ``GridWorld.open_grid(n, n)``: n² states, 4 actions, goal in a corner, −1 per step,
 γ = 0.99, built vectorized (no ASCII parsing). Every solver gets the same P (A CSR (S, S)
