@@ -1,0 +1,183 @@
+"""DDPG — Deep Deterministic Policy Gradient (Silver et al. 2014, deterministic policy-gradient
+theorem; Lillicrap et al. 2015, arXiv:1509.02971, the deep off-policy algorithm).
+
+A deterministic actor μ_φ(s) and a critic Q_θ(s, a), each with a Polyak-averaged target copy:
+
+    y   = r + γ (1 − terminated) Q_θ̄(s', μ_φ̄(s'))
+    J_Q = ½ E[(Q_θ(s, a) − y)²]
+    ∇_φ J = E[∇_a Q_θ(s, a)|_{a=μ_φ(s)} ∇_φ μ_φ(s)]   (Silver et al. 2014, eq. 7),
+            i.e. minimise J_μ = −E[Q_θ(s, μ_φ(s))]
+    θ̄ ← τ θ + (1 − τ) θ̄,   φ̄ ← τ φ + (1 − τ) φ̄
+
+Exploration adds Ornstein–Uhlenbeck (the paper's choice) or Gaussian noise to μ_φ(s). Box
+actions only (the policy's [−1, 1]; the environment rescales). Both losses share one backward
+pass; the actor reads the critic through constant weights, so its gradient reaches φ only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data.replay import ReplayBatch, ReplayBuffer
+from policylab.envs.spaces import obs_dim
+from policylab.explore import make_noise
+from policylab.nn.qnets import (
+    DeterministicActor,
+    EnsembleQ,
+    adam,
+    adam_step,
+    flush_denormal,
+    polyak,
+)
+from policylab.registry import register
+
+if TYPE_CHECKING:
+    from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 20_000
+    """Environment steps to train for, summed over all environment copies."""
+    learning_rate: float = 1e-3
+    """Adam step size of actor and critic."""
+    num_envs: int = 1
+    """Parallel environment copies."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 0.005
+    """Polyak rate of the target networks."""
+    batch_size: int = 128
+    """Minibatch size of each gradient step."""
+    learning_starts: int = 1_000
+    """Env steps of uniformly random actions before learning starts."""
+    train_frequency: int = 1
+    """Vector steps between rounds of gradient steps."""
+    gradient_steps: int = 1
+    """Gradient steps per round."""
+    exploration_noise: float = 0.1
+    """σ of the exploration noise added to μ(s) (in the [−1, 1] action scale)."""
+    noise_type: str = "gaussian"
+    """Exploration noise: 'gaussian' or 'ou' (Ornstein–Uhlenbeck, as in the paper)."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of actor and critic."""
+    activation: str = "relu"
+    """Hidden activation."""
+    n_step: int = 1
+    """Horizon n of the bootstrapped return."""
+    log_interval: int = 1_000
+    """Env steps per logged iteration (checkpoints land on these boundaries)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "learning_rate", "num_envs", "buffer_size", "batch_size",
+                 "train_frequency", "gradient_steps", "n_step", "log_interval")
+        non_negative(self, "learning_starts", "exploration_noise")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "tau", 0.0, 1.0, lo_open=True)
+        one_of(self, "noise_type", ("gaussian", "ou"))
+
+
+# ----------------------------------------------------------------------------- losses
+def ddpg_target(rew: Tensor, discount: Tensor, terminated: Tensor, q_next: Tensor) -> Tensor:
+    """y = r + γ (1 − terminated) Q_θ̄(s', μ_φ̄(s')). Shapes: (B,)."""
+    return rew + discount * (1.0 - terminated) * q_next
+
+
+def ddpg_loss(actor: DeterministicActor, actor_target: DeterministicActor, critic: EnsembleQ,
+              critic_target: EnsembleQ, b: ReplayBatch) -> tuple[Tensor, Tensor]:
+    """J_Q + J_μ of one minibatch for one backward pass; returns (loss, STATS)."""
+    with torch.no_grad():
+        y = ddpg_target(b.rew, b.discount, b.terminated,
+                        critic_target(b.next_obs, actor_target(b.next_obs))[0])
+    q = critic(b.obs, b.act)[0]
+    q_loss = 0.5 * (q - y).pow(2).mean()  # J_Q = ½ E[(Q(s, a) − y)²]
+    pi_loss = -critic(b.obs, actor(b.obs), frozen=True)[0].mean()  # J_μ = −E[Q(s, μ(s))]
+    return q_loss + pi_loss, torch.stack([q_loss.detach(), pi_loss.detach(), q.detach().mean()])
+
+
+STATS = ("q_loss", "pi_loss", "q_mean")
+
+
+# ----------------------------------------------------------------------------- update
+def update(cfg: Config, nets: tuple, opt: torch.optim.Optimizer, replay: ReplayBuffer,
+           rng: np.random.Generator) -> Tensor:
+    """``gradient_steps`` DDPG steps; returns summed STATS."""
+    actor, actor_target, critic, critic_target = nets
+    total = torch.zeros(len(STATS))
+    for _ in range(cfg.gradient_steps):
+        loss, stats = ddpg_loss(actor, actor_target, critic, critic_target,
+                                replay.sample(cfg.batch_size, rng))
+        loss.backward()
+        adam_step(opt)
+        polyak(critic_target, critic, cfg.tau)
+        polyak(actor_target, actor, cfg.tau)
+        total += stats
+    return total
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> DeterministicActor:
+    return DeterministicActor(obs_dim(observation_space), int(np.prod(action_space.shape)),
+                              cfg.hidden, cfg.activation)
+
+
+def train(cfg: Config, run: Run) -> DeterministicActor:
+    with flush_denormal():  # see policylab.nn.qnets.flush_denormal
+        return _train(cfg, run)
+
+
+def _train(cfg: Config, run: Run) -> DeterministicActor:
+    o_dim, a_dim = obs_dim(run.observation_space), int(np.prod(run.action_space.shape))
+    actor = build_policy(cfg, run.observation_space, run.action_space)
+    actor_target = build_policy(cfg, run.observation_space, run.action_space)
+    critic = EnsembleQ(o_dim, a_dim, cfg.hidden, 1, cfg.activation)
+    critic_target = EnsembleQ(o_dim, a_dim, cfg.hidden, 1, cfg.activation)
+    actor_target.load_state_dict(actor.state_dict())
+    critic_target.load_state_dict(critic.state_dict())
+    actor_target.requires_grad_(False)
+    critic_target.requires_grad_(False)
+    opt = adam([*critic.parameters(), *actor.parameters()], cfg.learning_rate)
+    N = run.num_envs
+    replay = ReplayBuffer.for_spaces(cfg.buffer_size, N, run.observation_space, run.action_space,
+                                     n_step=cfg.n_step, gamma=cfg.gamma)
+    noise = make_noise(cfg.noise_type, N, a_dim, cfg.exploration_noise)
+    run.track(policy=actor, actor_target=actor_target, critic=critic,
+              critic_target=critic_target, optimizer=opt, replay=replay, noise=noise)
+    rng = run.np_rng
+    nets = (actor, actor_target, critic, critic_target)
+    steps_per_iter = max(1, cfg.log_interval // N)
+    obs = run.env.reset()
+    while not run.done:
+        total, n = torch.zeros(len(STATS)), 0
+        for _ in range(steps_per_iter):
+            if run.timesteps < cfg.learning_starts:
+                act = rng.uniform(-1.0, 1.0, size=(N, a_dim)).astype(np.float32)
+            else:
+                mu = actor.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+                act = np.clip(mu + noise.sample(rng), -1.0, 1.0)
+            tr = run.env.step(act)
+            replay.add(obs, act, tr.rew, tr.final_obs, tr.terminated, tr.truncated)
+            noise.reset(tr.terminated | tr.truncated)
+            obs = tr.obs
+            if (run.timesteps >= cfg.learning_starts
+                    and (run.timesteps // N) % cfg.train_frequency == 0):
+                total += update(cfg, nets, opt, replay, rng)
+                n += cfg.gradient_steps
+            if run.done:
+                break
+        stats = dict(zip(STATS, (total / n).tolist())) if n else dict.fromkeys(STATS, np.nan)
+        run.log(**stats, replay_size=len(replay))
+    return actor
+
+
+register("ddpg", Config, build_policy, train, action_spaces=("box",),
+         paper="Silver et al. 2014; Lillicrap et al. 2015",
+         summary="deterministic actor-critic with target networks and exploration noise")

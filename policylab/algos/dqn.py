@@ -1,0 +1,236 @@
+"""DQN — Deep Q-Networks (Mnih et al. 2015, Nature 518), with Double DQN (van Hasselt et al.
+2016), dueling heads (Wang et al. 2016) and n-step returns as options.
+
+An ε-greedy behaviour policy fills a replay buffer; every ``train_frequency`` vector steps,
+``gradient_steps`` minibatches of it are regressed onto a bootstrapped target computed with a
+slowly moving copy θ⁻ of the network (the target network):
+
+    y = r + γ (1 − terminated) max_a' Q_θ⁻(s', a')                       (DQN)
+    y = r + γ (1 − terminated) Q_θ⁻(s', argmax_a' Q_θ(s', a'))           (Double DQN)
+    L(θ) = E[ huber(Q_θ(s, a) − y) ]
+
+With n-step returns r is R^(k) = Σ_{j<k} γ^j r_{t+j} and γ becomes γ^k (see
+:mod:`policylab.data.replay`). Only ``terminated`` stops bootstrapping; a time limit
+(truncation) bootstraps from the true final observation. The target network is copied (τ = 1)
+or Polyak-averaged, θ⁻ ← τ θ + (1 − τ) θ⁻, every ``target_network_frequency`` env steps.
+Gradients are clipped to a global norm of ``max_grad_norm``. Discrete actions only.
+
+Speed: between two target updates θ⁻ is fixed, so for plain DQN the targets of a whole round of
+``gradient_steps`` minibatches are computed in one batched forward pass; the minibatches of a
+round are drawn with one ``rng.integers`` call; Adam is PyTorch's fused kernel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data.replay import ReplayBuffer
+from policylab.envs.spaces import obs_dim
+from policylab.explore import epsilon_greedy, linear_epsilon
+from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
+from policylab.optim.fused import make_train_step
+from policylab.registry import register
+
+if TYPE_CHECKING:
+    from policylab.run import Run
+
+
+@dataclass
+class Config(BaseConfig):
+    total_timesteps: int = 50_000
+    """Environment steps to train for, summed over all environment copies."""
+    learning_rate: float = 2.3e-3
+    """Adam step size."""
+    num_envs: int = 1
+    """Parallel environment copies (each vector step adds num_envs transitions)."""
+    buffer_size: int = 100_000
+    """Replay capacity in transitions."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 1.0
+    """Target-network update rate: 1 copies θ⁻ ← θ, smaller values Polyak-average."""
+    target_network_frequency: int = 10
+    """Env steps between target-network updates."""
+    batch_size: int = 64
+    """Minibatch size of each gradient step."""
+    start_e: float = 1.0
+    """Initial exploration probability ε."""
+    end_e: float = 0.04
+    """Final exploration probability ε."""
+    exploration_fraction: float = 0.16
+    """Fraction of total_timesteps over which ε decays linearly from start_e to end_e."""
+    learning_starts: int = 1_000
+    """Env steps of uniformly random actions before learning starts."""
+    train_frequency: int = 256
+    """Vector steps between rounds of gradient steps."""
+    gradient_steps: int = 128
+    """Gradient steps per round."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    double: bool = False
+    """Double DQN: the online network picks a', the target network evaluates it."""
+    dueling: bool = False
+    """Dueling head Q = V + A − mean A."""
+    n_step: int = 1
+    """Horizon n of the bootstrapped return (1: one-step Q-learning)."""
+    loss: str = "huber"
+    """Regression loss on the TD error: 'huber' (smooth L1, δ = 1) or 'mse'."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the Q-network."""
+    activation: str = "relu"
+    """Hidden activation."""
+    log_interval: int = 1_000
+    """Env steps per logged iteration (checkpoints land on these boundaries)."""
+    compile: bool = False
+    """torch.compile the train step (pays off only for long runs)."""
+
+    def validate(self) -> None:
+        super().validate()
+        positive(self, "learning_rate", "num_envs", "buffer_size", "target_network_frequency",
+                 "batch_size", "train_frequency", "gradient_steps", "max_grad_norm", "n_step",
+                 "log_interval")
+        non_negative(self, "learning_starts", "exploration_fraction")
+        in_range(self, "gamma", 0.0, 1.0)
+        in_range(self, "tau", 0.0, 1.0, lo_open=True)
+        in_range(self, "start_e", 0.0, 1.0)
+        in_range(self, "end_e", 0.0, 1.0)
+        one_of(self, "loss", ("huber", "mse"))
+
+
+# ----------------------------------------------------------------------------- losses
+def q_target(rew: Tensor, discount: Tensor, terminated: Tensor, q_next_target: Tensor,
+             q_next_online: Tensor | None = None) -> Tensor:
+    """The bootstrapped regression target y. Shapes: rew, discount, terminated (B,);
+    q_next_* (B, n) → (B,).
+
+    ``discount`` is γ (γ^k for n-step returns). ``q_next_online`` given → Double DQN.
+    """
+    if q_next_online is None:
+        # y = r + γ (1 − terminated) max_a' Q_θ⁻(s', a')
+        q_next = q_next_target.max(dim=-1).values
+    else:
+        # y = r + γ (1 − terminated) Q_θ⁻(s', argmax_a' Q_θ(s', a'))
+        a_star = q_next_online.argmax(dim=-1, keepdim=True)
+        q_next = q_next_target.gather(-1, a_star).squeeze(-1)
+    return rew + discount * (1.0 - terminated) * q_next
+
+
+def dqn_loss(q_net: QNetwork, obs: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
+             ) -> tuple[Tensor, Tensor]:
+    """L(θ) = E[ℓ(Q_θ(s, a) − y)], ℓ Huber (δ = 1) or ½x². Shapes: obs (B, obs_dim); act, y
+    (B,). Returns (loss, [loss, mean Q(s, a)])."""
+    q_sa = q_net(obs).gather(1, act[:, None]).squeeze(1)
+    if kind == "huber":
+        loss = F.smooth_l1_loss(q_sa, y)
+    else:
+        loss = 0.5 * F.mse_loss(q_sa, y)
+    return loss, torch.stack([loss.detach(), q_sa.detach().mean()])
+
+
+STATS = ("q_loss", "q_mean")
+
+
+# ----------------------------------------------------------------------------- update
+update_target = polyak  # θ⁻ ← τ θ + (1 − τ) θ⁻ (a copy when τ = 1)
+
+
+def update(cfg: Config, q_net: QNetwork, target: QNetwork, step, replay: ReplayBuffer,
+           rng: np.random.Generator) -> Tensor:
+    """One round of ``gradient_steps`` minibatch steps; returns the summed STATS ``(2,)``.
+
+    ``step(obs, act, y) -> stats`` is the train step from
+    :func:`policylab.optim.fused.make_train_step`.
+    """
+    G, B = cfg.gradient_steps, cfg.batch_size
+    b = replay.sample((G, B), rng)  # all minibatches of the round in one draw
+    total = torch.zeros(len(STATS))
+    with torch.no_grad():
+        # θ⁻ is fixed during the round: evaluate all G·B next states at once
+        q_next_t = target(b.next_obs.flatten(0, 1)).view(G, B, -1)
+        if not cfg.double:
+            y_all = q_target(b.rew, b.discount, b.terminated, q_next_t)
+    for g in range(G):
+        if cfg.double:  # the online network moves every step, so its argmax is per step
+            with torch.no_grad():
+                y = q_target(b.rew[g], b.discount[g], b.terminated[g], q_next_t[g],
+                             q_net(b.next_obs[g]))
+        else:
+            y = y_all[g]
+        total += step(b.obs[g], b.act[g], y)
+    return total
+
+
+def build_policy(cfg: Config, observation_space, action_space) -> QNetwork:
+    return QNetwork(obs_dim(observation_space), int(action_space.n), cfg.hidden, cfg.activation,
+                    cfg.dueling)
+
+
+def train(cfg: Config, run: Run) -> QNetwork:
+    with flush_denormal():  # see policylab.nn.qnets.flush_denormal: ~10× faster Adam steps
+        return _train(cfg, run)
+
+
+def _train(cfg: Config, run: Run) -> QNetwork:
+    q_net = build_policy(cfg, run.observation_space, run.action_space)
+    target = build_policy(cfg, run.observation_space, run.action_space)
+    target.load_state_dict(q_net.state_dict())
+    target.requires_grad_(False)
+    opt = adam(q_net.parameters(), cfg.learning_rate)
+    N, n_actions = run.num_envs, int(run.action_space.n)
+    replay = ReplayBuffer.for_spaces(cfg.buffer_size, N, run.observation_space, run.action_space,
+                                     n_step=cfg.n_step, gamma=cfg.gamma)
+    run.track(policy=q_net, target=target, optimizer=opt, replay=replay)
+    loss_fn = partial(dqn_loss, kind=cfg.loss)
+    if cfg.compile:
+        step = make_train_step(q_net, loss_fn, opt, cfg.max_grad_norm, compile=True)
+    else:
+        def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
+            loss, stats = loss_fn(q_net, o, a, y)
+            loss.backward()
+            adam_step(opt, cfg.max_grad_norm)  # clip, fused Adam, zero the gradients
+            return stats
+    rng = run.np_rng
+    steps_per_iter = max(1, cfg.log_interval // N)
+    target_every = max(1, cfg.target_network_frequency // N)
+    obs = run.env.reset()
+    while not run.done:
+        total, rounds = torch.zeros(len(STATS)), 0
+        for _ in range(steps_per_iter):
+            eps = linear_epsilon(run.timesteps, cfg.total_timesteps, cfg.start_e, cfg.end_e,
+                                 cfg.exploration_fraction)
+            if run.timesteps < cfg.learning_starts:
+                eps = 1.0
+            act = epsilon_greedy(
+                lambda: q_net.act(torch.as_tensor(obs, dtype=torch.float32)).numpy(),  # noqa: B023
+                eps, n_actions, N, rng)
+            tr = run.env.step(act)
+            # next state is the true s_{t+1}; only termination stops bootstrapping
+            replay.add(obs, act, tr.rew, tr.final_obs, tr.terminated, tr.truncated)
+            obs = tr.obs
+            k = run.timesteps // N  # vector steps so far
+            if run.timesteps > cfg.learning_starts:
+                if k % cfg.train_frequency == 0:
+                    total += update(cfg, q_net, target, step, replay, rng)
+                    rounds += 1
+                if k % target_every == 0:
+                    update_target(target, q_net, cfg.tau)
+            if run.done:
+                break
+        stats = dict(zip(STATS, (total / max(1, rounds * cfg.gradient_steps)).tolist()))
+        if rounds == 0:
+            stats = dict.fromkeys(STATS, float("nan"))
+        run.log(**stats, epsilon=eps, replay_size=len(replay))
+    return q_net
+
+
+register("dqn", Config, build_policy, train, action_spaces=("discrete",),
+         paper="Mnih et al. 2015",
+         summary="replay, target network, Huber loss, ε-greedy; Double / Dueling / n-step")
