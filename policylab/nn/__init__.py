@@ -1,4 +1,5 @@
-"""policylab.nn: MLPs, batch action distributions, policy heads and the actor-critic module."""
+"""policylab.nn: MLPs, batch action distributions, policy heads, the actor-critic module, and
+the Q-networks and actors of the off-policy family."""
 
 from policylab.nn.actor_critic import ActorCritic, torso
 from policylab.nn.heads import (
@@ -10,18 +11,30 @@ from policylab.nn.heads import (
     make_head,
 )
 from policylab.nn.mlp import ACTIVATIONS, init_linear, make_activation, mlp
+from policylab.nn.qnets import (
+    DeterministicActor,
+    EnsembleQ,
+    QNetwork,
+    TanhGaussianActor,
+    polyak,
+)
 
 __all__ = [
     "ACTIVATIONS",
     "ActorCritic",
     "Categorical",
     "CategoricalHead",
+    "DeterministicActor",
     "DiagGaussian",
     "DiagGaussianHead",
     "Distribution",
+    "EnsembleQ",
+    "QNetwork",
+    "TanhGaussianActor",
     "init_linear",
     "make_activation",
     "make_head",
     "mlp",
+    "polyak",
     "torso",
 ]
