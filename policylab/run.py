@@ -127,7 +127,7 @@ class Run:
             name = venv.env_id or "this environment"
             raise EnvError(
                 f"{spec.name} needs a {need} action space but {name} has "
-                f"{venv.single_action_space}; pick an algorithm that supports it "
+                f"{venv.raw_action_space}; pick an algorithm that supports it "
                 f"(see `policylab algorithms`) or wrap the environment."
             )
         self.normalizer: NormalizeVec | None = None
