@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from policylab import checkpoint as ckpt
-from policylab.config import BaseConfig, to_jsonable
+from policylab.config import BaseConfig
 from policylab.envs import NormalizeVec, VecEnv, make_vec
 from policylab.envs.spaces import action_kind
 from policylab.errors import EnvError
@@ -81,10 +81,6 @@ class _RecordingEnv:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._venv, name)
-
-    @property
-    def unwrapped_vec(self) -> VecEnv:
-        return self._venv
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         if self._resume_obs is not None:
@@ -258,10 +254,6 @@ class Run:
             self._stopped = True
         self._t_iter, self._steps_iter = time.perf_counter(), self.timesteps
 
-    @property
-    def last_row(self) -> dict[str, Any] | None:
-        return self.logger.rows[-1] if self.logger.rows else None
-
     # ------------------------------------------------------------------ checkpoints
     def make_agent(self) -> Any:
         """The :class:`~policylab.agent.Agent` acting with the tracked ``policy``."""
@@ -321,6 +313,3 @@ class Run:
     def close(self) -> None:
         self.logger.close()
         self.env.close()
-
-    def config_dict(self) -> dict[str, Any]:
-        return to_jsonable(self.cfg)
