@@ -147,7 +147,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             for g in opt.param_groups:
                 g["lr"] = cfg.learning_rate * (1.0 - run.progress)
         policy.train()
-        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        obs = collect(run.env, buf, obs, policy.act_logp, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)  # Â (n-step when λ = 1), V^targ = Â + V
         stats = update(cfg, policy, opt, buf)
         stats["explained_variance"] = explained_variance(buf.value, buf.v_target)

@@ -35,6 +35,7 @@ from policylab.config import BaseConfig, in_range, non_negative, one_of, positiv
 from policylab.data.replay import ReplayBuffer
 from policylab.envs.spaces import obs_dim
 from policylab.explore import epsilon_greedy, linear_epsilon
+from policylab.nn import fastmlp
 from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
 from policylab.optim.fused import make_train_step
 from policylab.registry import register
@@ -135,11 +136,31 @@ def dqn_loss(q_net: QNetwork, obs: Tensor, act: Tensor, y: Tensor, *, kind: str 
     return loss, torch.stack([loss.detach(), q_sa.detach().mean()])
 
 
+def dqn_loss_grad(q: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
+                  ) -> tuple[Tensor, Tensor]:
+    """∂L/∂Q(s, ·) of :func:`dqn_loss` in closed form, from the outputs q ``(B, n)``.
+
+    With d = Q(s, a) − y, ∂L/∂Q(s, a) = clip(d, −1, 1) / B (Huber) or d / B (½x²), and 0 for
+    the other actions. Returns (grad ``(B, n)``, [loss, mean Q(s, a)]).
+    """
+    q_sa = q.gather(1, act[:, None]).squeeze(1)
+    d = q_sa - y
+    if kind == "huber":
+        loss = F.smooth_l1_loss(q_sa, y)
+        g = d.clamp(-1.0, 1.0)
+    else:
+        loss = 0.5 * F.mse_loss(q_sa, y)
+        g = d
+    grad = torch.zeros_like(q).scatter_(1, act[:, None], (g / d.shape[0])[:, None])
+    return grad, torch.stack([loss, q_sa.mean()])
+
+
 STATS = ("q_loss", "q_mean")
 
 
 # ----------------------------------------------------------------------------- update
 update_target = polyak  # θ⁻ ← τ θ + (1 − τ) θ⁻ (a copy when τ = 1)
+TARGET_CHUNK = 1024
 
 
 def update(cfg: Config, q_net: QNetwork, target: QNetwork, step, replay: ReplayBuffer,
@@ -153,8 +174,10 @@ def update(cfg: Config, q_net: QNetwork, target: QNetwork, step, replay: ReplayB
     b = replay.sample((G, B), rng)  # all minibatches of the round in one draw
     total = torch.zeros(len(STATS))
     with torch.no_grad():
-        # θ⁻ is fixed during the round: evaluate all G·B next states at once
-        q_next_t = target(b.next_obs.flatten(0, 1)).view(G, B, -1)
+        # θ⁻ is fixed during the round: evaluate all G·B next states together, in chunks of
+        # TARGET_CHUNK rows so the activations stay in cache (~25% faster than one batch)
+        next_obs = b.next_obs.flatten(0, 1)
+        q_next_t = torch.cat([target(c) for c in next_obs.split(TARGET_CHUNK)]).view(G, B, -1)
         if not cfg.double:
             y_all = q_target(b.rew, b.discount, b.terminated, q_next_t)
     for g in range(G):
@@ -191,6 +214,14 @@ def _train(cfg: Config, run: Run) -> QNetwork:
     loss_fn = partial(dqn_loss, kind=cfg.loss)
     if cfg.compile:
         step = make_train_step(q_net, loss_fn, opt, cfg.max_grad_norm, compile=True)
+    elif not q_net.dueling and fastmlp.supports(q_net.q):
+        # the same gradient without autograd: ~2× faster steps on small networks
+        def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
+            q, tape = fastmlp.mlp_forward(q_net.q, o)
+            grad, stats = dqn_loss_grad(q, a, y, kind=cfg.loss)
+            fastmlp.mlp_backward(tape, grad)
+            adam_step(opt, cfg.max_grad_norm)
+            return stats
     else:
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
             loss, stats = loss_fn(q_net, o, a, y)

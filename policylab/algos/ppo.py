@@ -209,7 +209,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                 g["lr"] = cfg.learning_rate * frac
         clip_eps = cfg.clip_eps * frac if cfg.anneal_clip else cfg.clip_eps
         policy.train()
-        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        obs = collect(run.env, buf, obs, policy.act_logp, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)
         stats = update(cfg, step, buf, max(clip_eps, 1e-8), run.extra["kl_beta"])
         if cfg.loss == "kl":

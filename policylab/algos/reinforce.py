@@ -184,7 +184,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         value_fn = policy.value if cfg.baseline == "value" else None
         on_tr = clock.on_transition if cfg.baseline == "linear" else None
         # baseline='value': buf.value = V(s_t) and buf.next_value = V(final_obs_t)
-        obs = collect(run.env, buf, obs, policy.act_value, value_fn, on_transition=on_tr)
+        obs = collect(run.env, buf, obs, policy.act_logp, value_fn, on_transition=on_tr)
         if cfg.baseline == "linear":
             # b(s_t) with the previous iteration's fit; s_{t+1} sits at step t + 1 of its episode
             t = clock.pop().reshape(T * N)

@@ -153,7 +153,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     T, N = cfg.num_steps, cfg.num_envs
     obs = run.env.reset()
     while not run.done:
-        obs = collect(run.env, buf, obs, policy.act_value, on_transition=clock.on_transition)
+        obs = collect(run.env, buf, obs, policy.act_logp, on_transition=clock.on_transition)
         t = clock.pop().reshape(T * N)
         flat_obs = buf.obs.reshape(T * N, *obs_shape)
         flat_next = buf.final_obs.reshape(T * N, *obs_shape).numpy()

@@ -146,7 +146,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                                    run.action_space)
     obs = run.env.reset()
     while not run.done:
-        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        obs = collect(run.env, buf, obs, policy.act_logp, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)
         run.log(**update(cfg, policy, vf_opt, buf))
     return policy

@@ -223,7 +223,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                                    run.action_space)
     obs = run.env.reset()
     while not run.done:
-        obs = collect(run.env, buf, obs, policy.act_value, policy.value)
+        obs = collect(run.env, buf, obs, policy.act_logp, policy.value)
         buf.compute_gae(cfg.gamma, cfg.gae_lambda)
         stats = update(cfg, policy, vf_opt, buf)
         run.log(**stats)

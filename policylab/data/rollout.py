@@ -191,8 +191,9 @@ def collect(
     Each step: ``obs_t = torch.as_tensor(obs, float32)``; ``action, logp, value =
     act_fn(obs_t)``; ``tr = venv.step(action.cpu().numpy())``; store ``obs_t, action, logp,
     value, tr.rew, tr.terminated, tr.truncated, tr.final_obs``; call ``on_transition(tr)``
-    (e.g. the Run's episode statistics); continue from ``tr.obs``.  ``value`` may be None
-    (stored as zeros).
+    (e.g. the Run's episode statistics); continue from ``tr.obs``.  ``value`` may be None:
+    with a ``value_fn`` the values V(s_t) are then computed after the loop in the same batched
+    call as V(final_obs) (cheaper than a critic pass per step), without one they are zeros.
 
     After the loop, ``next_value`` = V(final_obs) in one batched call
     ``value_fn(final_obs.reshape(T*N, *obs_shape))``, so truncated episodes bootstrap from the
@@ -251,6 +252,12 @@ def collect(
                 obs = tr.obs
         if value_fn is None:
             buffer.next_value.zero_()
+        elif value is None:
+            # act_fn gave no values: V(s_t) and V(s_{t+1}) for the whole rollout in one call
+            both = torch.cat([buffer.obs, buffer.final_obs]).reshape(2 * T * N, *buffer.obs_shape)
+            v_both = value_fn(both).reshape(2, T, N)
+            buffer.value.copy_(v_both[0])
+            buffer.next_value.copy_(v_both[1])
         else:
             final_obs = buffer.final_obs.reshape(T * N, *buffer.obs_shape)
             buffer.next_value.copy_(value_fn(final_obs).reshape(T, N))

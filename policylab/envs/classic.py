@@ -15,6 +15,7 @@ faster array methods :meth:`NativeVectorEnv.step_arrays` / :meth:`NativeVectorEn
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -210,6 +211,76 @@ class NativeVectorEnv(gym.vector.VectorEnv):
             infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": {}}, i)
         # copies: step_arrays may return shared read-only constants
         return obs, np.array(rew), np.array(terminated), truncated, infos
+
+
+class CartPoleVectorEnv(NativeVectorEnv):
+    """CartPole-v1 (push left / right, +1 per step, Barto et al. 1983); truncates at 500 steps.
+
+    Euler integration in float64 as in Gymnasium's ``CartPoleEnv``, one copy per column.
+    ``sutton_barto_reward`` gives 0 per step and -1 on failure instead.
+    """
+
+    state_names = ("x", "x_dot", "theta", "theta_dot")
+    default_max_episode_steps = 500
+
+    gravity = 9.8
+    masscart = 1.0
+    masspole = 0.1
+    total_mass = masspole + masscart
+    length = 0.5  # half the pole's length
+    polemass_length = masspole * length
+    force_mag = 10.0
+    tau = 0.02  # seconds per step
+    theta_threshold_radians = 12 * 2 * math.pi / 360
+    x_threshold = 2.4
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        sutton_barto_reward: bool = False,
+    ) -> None:
+        self.sutton_barto_reward = bool(sutton_barto_reward)
+        high = np.array(
+            [self.x_threshold * 2, np.inf, self.theta_threshold_radians * 2, np.inf],
+            dtype=np.float32,
+        )
+        self.single_observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.single_action_space = spaces.Discrete(2)
+        super().__init__(num_envs, max_episode_steps, render_mode)
+        self._ones = np.ones(self.num_envs)
+        self._ones.flags.writeable = False
+        self._deriv = np.empty((4, self.num_envs))  # (4, N) scratch for the Euler step
+
+    def _initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(low=-0.05, high=0.05, size=(4,))
+
+    def _dynamics(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, x_dot, theta, theta_dot = self.state
+        force = np.where(np.asarray(actions).reshape(self.num_envs) == 1,
+                         self.force_mag, -self.force_mag)
+        costheta = np.cos(theta)
+        sintheta = np.sin(theta)
+        # the scalar code's expressions, operation for operation
+        temp = (force + self.polemass_length * np.square(theta_dot) * sintheta) / self.total_mass
+        thetaacc = (self.gravity * sintheta - costheta * temp) / (
+            self.length * (4.0 / 3.0 - self.masspole * np.square(costheta) / self.total_mass)
+        )
+        xacc = temp - self.polemass_length * thetaacc * costheta / self.total_mass
+        # Euler: x += τ ẋ, ẋ += τ ẍ, θ += τ θ̇, θ̇ += τ θ̈ (one array op for the four rows)
+        d = self._deriv
+        d[0], d[1], d[2], d[3] = x_dot, xacc, theta_dot, thetaacc
+        d *= self.tau
+        self.state += d
+        x, theta = self.state[0], self.state[2]
+        terminated = (np.abs(x) > self.x_threshold) | (np.abs(theta) > self.theta_threshold_radians)
+        if self.sutton_barto_reward:
+            return np.where(terminated, -1.0, 0.0), terminated
+        return self._ones, terminated
+
+    def _observe(self, state: np.ndarray, reset: bool) -> np.ndarray:
+        return state.T.astype(np.float32)
 
 
 class PendulumVectorEnv(NativeVectorEnv):
@@ -529,6 +600,16 @@ def _wrap(x: np.ndarray, m: float, M: float) -> np.ndarray:
 
 # id -> (vector class, Gymnasium's single-env entry point, max_episode_steps as Gymnasium registers)
 NATIVE_ENVS: dict[str, tuple[type[NativeVectorEnv], str, int]] = {
+    "CartPole-v1": (
+        CartPoleVectorEnv,
+        "gymnasium.envs.classic_control.cartpole:CartPoleEnv",
+        500,
+    ),
+    "CartPole-v0": (
+        CartPoleVectorEnv,
+        "gymnasium.envs.classic_control.cartpole:CartPoleEnv",
+        200,
+    ),
     "Pendulum-v1": (
         PendulumVectorEnv,
         "gymnasium.envs.classic_control.pendulum:PendulumEnv",

@@ -10,13 +10,10 @@ import gymnasium as gym
 
 from policylab.envs.classic import native_class, register_native_envs
 from policylab.envs.spaces import check_supported
-from policylab.envs.vector import CartPoleBackend, NativeBackend, SyncBackend, VecEnv
+from policylab.envs.vector import NativeBackend, SyncBackend, VecEnv
 from policylab.errors import EnvError
 
 EnvLike = str | Callable[[], gym.Env] | VecEnv
-
-# Ids whose Gymnasium vector entry point is CartPoleVectorEnv (NEXT_STEP, converted here)
-CARTPOLE_IDS = ("CartPole-v0", "CartPole-v1")
 
 
 def make_vec(
@@ -27,9 +24,9 @@ def make_vec(
 ) -> VecEnv:
     """Build a :class:`VecEnv` of ``num_envs`` copies; copy ``i`` is seeded ``seed + i``.
 
-    ``env`` is a Gymnasium id (ids with a native NumPy version -- Pendulum-v1, MountainCar-v0,
-    MountainCarContinuous-v0, Acrobot-v1, plain or ``policylab/``-prefixed -- use it;
-    CartPole-v1 uses Gymnasium's vector entry point; any other id a synchronous vector env), a
+    ``env`` is a Gymnasium id (ids with a native NumPy version -- CartPole-v1 / -v0, Pendulum-v1,
+    MountainCar-v0, MountainCarContinuous-v0, Acrobot-v1, plain or ``policylab/``-prefixed -- use
+    it; any other id a synchronous vector env), a
     zero-argument callable returning a ``gymnasium.Env`` (synchronous, ``env_id`` None), or an
     existing VecEnv (returned as is). With ``rescale_actions`` Box actions live in [-1, 1].
     """
@@ -44,10 +41,6 @@ def make_vec(
             spec = gym.spec(f"policylab/{env.removeprefix('policylab/')}")
             backend: Any = NativeBackend(
                 cls(num_envs=num_envs, max_episode_steps=spec.max_episode_steps)
-            )
-        elif env in CARTPOLE_IDS:
-            backend = CartPoleBackend(
-                gym.make_vec(env, num_envs=num_envs, vectorization_mode="vector_entry_point")
             )
         else:
             backend = SyncBackend([_make_registered(env) for _ in range(num_envs)])

@@ -1,12 +1,10 @@
 """``VecEnv``: the one place that knows Gymnasium's autoreset semantics.
 
-Three backends sit under one interface, and every one of them is turned into *same-step*
+Two backends sit under one interface, and both are turned into *same-step*
 autoreset: a copy that finishes at step ``t`` reports its true final observation in
 ``Transition.final_obs`` and its reset observation in ``Transition.obs`` of the same step.
 
 - native NumPy tasks (:mod:`policylab.envs.classic`), already same-step, with exact state;
-- Gymnasium's ``CartPoleVectorEnv`` (``NEXT_STEP`` mode): the reset that it would do at the start
-  of the next step is done right away, with the same generator draw;
 - a ``gymnasium.vector.SyncVectorEnv`` in ``SAME_STEP`` mode for everything else, the final
   observation read from ``infos["final_obs"]``.
 
@@ -86,76 +84,6 @@ class NativeBackend:
         self.env.close()
 
 
-class CartPoleBackend:
-    """Gymnasium's ``CartPoleVectorEnv`` (NEXT_STEP autoreset) turned into same-step autoreset.
-
-    In NEXT_STEP mode a finished copy is reset at the start of the *next* ``step`` call (reward
-    0, its action ignored). Here that reset is done right after the step that finished: the
-    copies' state is redrawn with the env's own generator call, ``steps`` zeroed and
-    ``prev_done`` cleared, so the env's next step is a normal step for every copy. The env uses
-    one generator for all copies (it does not seed copy ``i`` with ``seed + i``).
-    """
-
-    kind = "cartpole"
-
-    def __init__(self, env: gym.vector.VectorEnv) -> None:
-        from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
-
-        if not isinstance(env.unwrapped, CartPoleVectorEnv):
-            raise EnvError(
-                f"CartPoleBackend needs gymnasium's CartPoleVectorEnv, got "
-                f"{type(env.unwrapped).__name__}; use a SyncBackend for other vector envs"
-            )
-        self.env = env
-        self.raw = env.unwrapped
-        self.num_envs = env.num_envs
-        self.single_observation_space = env.single_observation_space
-        self.single_action_space = env.single_action_space
-
-    def reset(self, seed: int | None) -> np.ndarray:
-        obs, _ = self.env.reset(seed=seed)
-        return obs
-
-    def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        obs, rew, terminated, truncated, _ = self.env.step(actions)
-        final_obs = obs
-        idx = np.flatnonzero(terminated | truncated)
-        if idx.size:
-            e = self.raw
-            # exactly the draw e.step() would make next time for these copies (same order)
-            e.state[:, idx] = e.np_random.uniform(low=e.low, high=e.high, size=(4, idx.size))
-            e.steps[idx] = 0
-            e.prev_done[idx] = False
-            obs = obs.copy()
-            obs[idx] = e.state[:, idx].T
-        return obs, rew, terminated, truncated, final_obs
-
-    def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        e = self.raw
-        if e.state is None:
-            raise EnvError("the CartPole vector env has no state yet; call reset() first")
-        arrays = {
-            "state": np.array(e.state, dtype=np.float64),
-            "steps": e.steps.copy(),
-            "prev_done": e.prev_done.copy(),
-        }
-        meta = {"rng_state": e.np_random.bit_generator.state, "low": e.low, "high": e.high}
-        return arrays, meta
-
-    def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-        e = self.raw
-        e.state = np.array(arrays["state"], dtype=np.float64).reshape(4, self.num_envs)
-        e.steps = np.array(arrays["steps"], dtype=np.int32).reshape(self.num_envs)
-        e.prev_done = np.array(arrays["prev_done"], dtype=bool).reshape(self.num_envs)
-        e.np_random.bit_generator.state = meta["rng_state"]
-        e.low, e.high = float(meta["low"]), float(meta["high"])
-
-    def close(self) -> None:
-        self.env.close()
-
-
 class SyncBackend:
     """``gymnasium.vector.SyncVectorEnv`` in SAME_STEP mode over ready-made single envs."""
 
@@ -191,7 +119,7 @@ class SyncBackend:
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
         raise EnvError(
             "this vector env wraps arbitrary Gymnasium envs and cannot restore a saved state; "
-            "resume with a native or CartPole env, or restart the environment from a fresh reset"
+            "resume with a native env, or restart the environment from a fresh reset"
         )
 
     def close(self) -> None:
@@ -273,7 +201,7 @@ class VecEnv:
 
     @property
     def backend(self) -> Backend:
-        """The object that actually steps the copies (native, cartpole or sync)."""
+        """The object that actually steps the copies (native or sync)."""
         return self._backend
 
     def reset(self, seed: int | None = None) -> np.ndarray:

@@ -23,11 +23,15 @@ import torch
 from torch import Tensor, nn
 
 from policylab.errors import ConfigError, EnvError
+from policylab.nn import fastmlp
 from policylab.nn.heads import Distribution, make_head
 from policylab.nn.mlp import HIDDEN_GAIN, init_linear, make_activation, mlp
 
 VALUE_OUT_GAIN = 1.0
 """Orthogonal gain of the value output layer."""
+
+NUMPY_ACT_MAX_BATCH = 64
+"""Up to this many observations :meth:`ActorCritic.act_logp` runs the actor with NumPy."""
 
 
 def torso(in_dim: int, hidden: Sequence[int], activation: str = "tanh") -> nn.Module:
@@ -103,6 +107,21 @@ class ActorCritic(nn.Module):
         else:
             self.v = mlp(self.obs_dim, hidden, 1, activation, out_gain=VALUE_OUT_GAIN)
 
+    @property
+    def _actor_net(self) -> nn.Sequential:
+        """``body`` and the head's output layer as one Sequential (the same modules, not
+        registered as children), for :func:`policylab.nn.fastmlp.numpy_forward`."""
+        modules = self._modules
+        body, head = modules["body"], modules["pi"]
+        cached = self.__dict__.get("_actor_seq")
+        if cached is not None and cached[0] is body and cached[1] is head:
+            return cached[2]
+        last = head.logits if self.discrete else head.mean
+        parts = list(body) if isinstance(body, nn.Sequential) else [body]
+        net = nn.Sequential(*parts, last)
+        self.__dict__["_actor_seq"] = (body, head, net)
+        return net
+
     # ------------------------------------------------------------------ helpers
     def _flat(self, obs: Tensor) -> Tensor:
         """``(*batch, *obs_shape) → (*batch, obs_dim)``."""
@@ -157,6 +176,24 @@ class ActorCritic(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         """``act(obs, deterministic=True)`` — what ``Agent`` uses for inference."""
         return self.act(obs, True)
+
+    def act_logp(self, obs: Tensor) -> tuple[Tensor, Tensor, None]:
+        """One no-grad actor pass for rollouts: ``(action, logp, None)``.
+
+        Like :meth:`act_value` without the critic: :func:`policylab.data.collect` then
+        evaluates V for the whole rollout in one batched call, which costs far less than a
+        critic pass per step. The torso runs without module-call overhead where it is a plain
+        MLP (:mod:`policylab.nn.fastmlp`); this runs once per environment step.
+        """
+        with torch.no_grad():
+            x = self._flat(obs)
+            if x.shape[0] <= NUMPY_ACT_MAX_BATCH and x.device.type == "cpu":
+                out = fastmlp.numpy_forward(self._actor_net, x.numpy())
+                if out is not None:  # None: not a plain MLP, or not on the CPU
+                    return (*self.pi.sample_numpy(out), None)
+            d = self.dist(obs)
+            action = d.sample()
+            return action, d.log_prob(action), None
 
     def act_value(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One no-grad pass for rollouts: ``(action, logp, value)``.

@@ -164,6 +164,19 @@ class CategoricalHead(nn.Module):
         """features ``(B, in_dim)`` → π(·|s) with logits ``(B, n)``."""
         return Categorical(self.logits(features))
 
+    @staticmethod
+    def sample_numpy(logits: np.ndarray) -> tuple[Tensor, Tensor]:
+        """:meth:`Categorical.sample` and its ``log_prob`` for NumPy logits ``(B, n)``.
+
+        The same Gumbel-max draw from torch's generator, the rest in NumPy (cheaper on the few
+        rows of one env step). Returns (action ``(B,)`` long, logp ``(B,)``).
+        """
+        gumbel = torch.rand(logits.shape).log_().neg_().log_().numpy()  # −log(−log u)
+        z = logits - logits.max(-1, keepdims=True)
+        log_pi = z - np.log(np.exp(z).sum(-1, keepdims=True))  # log-softmax
+        a = (log_pi - gumbel).argmax(-1)
+        return torch.from_numpy(a), torch.from_numpy(log_pi[np.arange(a.shape[0]), a])
+
 
 class DiagGaussianHead(nn.Module):
     """Linear mean ``(B, in_dim) → (B, act_dim)`` and a state-independent ``log_std (act_dim,)``.
@@ -180,6 +193,16 @@ class DiagGaussianHead(nn.Module):
     def forward(self, features: Tensor) -> DiagGaussian:
         """features ``(B, in_dim)`` → N(μ(s), diag σ²) with mean ``(B, act_dim)``."""
         return DiagGaussian(self.mean(features), self.log_std)
+
+    def sample_numpy(self, mean: np.ndarray) -> tuple[Tensor, Tensor]:
+        """:meth:`DiagGaussian.sample` and its ``log_prob`` for a NumPy mean ``(B, d)``: the
+        same ε ~ N(0, I) from torch's generator, the rest in NumPy. Returns (action ``(B, d)``,
+        logp ``(B,)``)."""
+        eps = torch.randn(mean.shape).numpy()
+        log_std = self.log_std.detach().numpy()
+        a = mean + np.exp(log_std) * eps
+        logp = (-0.5 * np.square(eps) - log_std).sum(-1) - _HALF_LOG_2PI * mean.shape[-1]
+        return torch.from_numpy(a.astype(np.float32)), torch.from_numpy(logp.astype(np.float32))
 
 
 def make_head(

@@ -17,12 +17,14 @@ policy's space (Box actions in [−1, 1]; the environment rescales).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import torch
 from torch import Tensor, nn
 
+from policylab.nn import fastmlp
 from policylab.nn.mlp import make_activation
 
 __all__ = ["DeterministicActor", "EnsembleLinear", "EnsembleQ", "QNetwork", "TanhGaussianActor",
@@ -39,6 +41,10 @@ def dense(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "r
         last = int(width)
     layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
+
+
+NUMPY_ACT_MAX_BATCH = 64
+"""Up to this many observations ``act`` runs the network with NumPy (:mod:`~policylab.nn.fastmlp`)."""
 
 
 class QNetwork(nn.Module):
@@ -74,10 +80,17 @@ class QNetwork(nn.Module):
         # Q = V + A − mean_a A  (identifiable: the mean advantage is zero)
         return self.value(h) + adv - adv.mean(dim=-1, keepdim=True)
 
-    @torch.no_grad()
     def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
-        """Greedy actions argmax_a Q(s, a); exploration (ε-greedy) is the trainer's job."""
-        return self.forward(obs).argmax(dim=-1)
+        """Greedy actions argmax_a Q(s, a), without gradients; exploration (ε-greedy) is the
+        trainer's job."""
+        if (not self.dueling and obs.ndim == 2 and obs.shape[0] <= NUMPY_ACT_MAX_BATCH
+                and obs.device.type == "cpu"):
+            # acting runs once per env step: NumPy is ~3× faster than torch on a few rows
+            q = fastmlp.numpy_forward(self.q, obs.numpy(force=True))
+            if q is not None:
+                return torch.from_numpy(q.argmax(axis=-1))
+        with torch.no_grad():
+            return self.forward(obs).argmax(dim=-1)
 
 
 class EnsembleLinear(nn.Module):
@@ -224,22 +237,43 @@ def adam_step(opt: torch.optim.Adam, max_grad_norm: float | None = None) -> None
     if not plain:
         opt.step()
     else:
-        for p in params:
-            st = opt.state[p]
-            if not st:  # as Adam(fused=True) initialises its state
-                st["step"] = torch.zeros((), dtype=torch.float32)
-                st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        states = [opt.state[p] for p in params]
-        steps = [st["step"] for st in states]
+        exp_avgs, exp_avg_sqs, steps = _adam_state(opt, params)
         torch._foreach_add_(steps, 1.0)
         beta1, beta2 = group["betas"]
-        torch._fused_adam_(params, grads, [st["exp_avg"] for st in states],
-                           [st["exp_avg_sq"] for st in states], [], steps, amsgrad=False,
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False,
                            lr=float(group["lr"]), beta1=beta1, beta2=beta2, weight_decay=0.0,
                            eps=group["eps"], maximize=False)
     for p in params:
         p.grad = None
+
+
+_STATE_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
+    weakref.WeakKeyDictionary())
+
+
+def _adam_state(opt: torch.optim.Adam, params: list[Tensor]
+                ) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
+    """Adam's (exp_avg, exp_avg_sq, step) lists for ``params``, created as Adam(fused=True)
+    creates them. The lists are cached per optimizer (building them is most of the overhead
+    of a small network's step) and rebuilt when the parameter set or the state tensors change
+    (``load_state_dict`` replaces them)."""
+    hit = _STATE_CACHE.get(opt)
+    if (hit is not None and len(hit[0]) == len(params)
+            and all(a is b for a, b in zip(hit[0], params))):
+        st = opt.state.get(params[0])
+        if st is not None and st.get("exp_avg") is hit[1][0]:
+            return hit[1], hit[2], hit[3]
+    for p in params:
+        st = opt.state[p]
+        if not st:
+            st["step"] = torch.zeros((), dtype=torch.float32)
+            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    states = [opt.state[p] for p in params]
+    lists = ([st["exp_avg"] for st in states], [st["exp_avg_sq"] for st in states],
+             [st["step"] for st in states])
+    _STATE_CACHE[opt] = (list(params), *lists)
+    return lists
 
 
 @contextmanager

@@ -112,7 +112,7 @@ def test_save_load_round_trip(tmp_path, algo: str) -> None:
 def test_resume_equals_uninterrupted(tmp_path, algo: str) -> None:
     env = "CartPole-v1"
     kw = TINY[algo]
-    total = 2 * _budget(algo, env)
+    total = 4 * _budget(algo, env)  # whole generations: room for more than one in each half
     full = pl.train(algo, env, total_timesteps=total, seed=0, **kw)
     half = pl.train(algo, env, total_timesteps=total // 2, seed=0, run_dir=tmp_path / "r",
                     checkpoint_every=1, **kw)

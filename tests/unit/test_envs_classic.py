@@ -27,6 +27,11 @@ def _policy(env_id: str, obs: np.ndarray, rng: np.random.Generator, raw: bool) -
         a = np.where(obs[:, 1] >= 0, mag, -mag)
         a[0] = rng.uniform(-1.6 if raw else -1.0, 1.6 if raw else 1.0)
         return a.reshape(n, 1).astype(np.float32)
+    if env_id.startswith("CartPole"):
+        # copy 0 at random (fails fast); the others balance, so they reach the time limit
+        a = (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(np.int64)
+        a[0] = rng.integers(0, 2)
+        return a
     vel = obs[:, 1] if env_id == "MountainCar-v0" else obs[:, 5]
     a = np.where(vel >= 0, 2, 0)
     noise = rng.random(n) < 0.2
@@ -36,6 +41,8 @@ def _policy(env_id: str, obs: np.ndarray, rng: np.random.Generator, raw: bool) -
 
 
 STEPS = {
+    "CartPole-v1": 1100,
+    "CartPole-v0": 450,
     "Pendulum-v1": 450,
     "MountainCar-v0": 450,
     "MountainCarContinuous-v0": 1100,

@@ -26,7 +26,7 @@ from policylab.errors import EnvError, PolicylabError
     [
         ("Pendulum-v1", "native"),
         ("policylab/Acrobot-v1", "native"),
-        ("CartPole-v1", "cartpole"),
+        ("CartPole-v1", "native"),
         ("FrozenLake-v1", "sync"),
     ],
 )

@@ -21,39 +21,6 @@ def _cartpole_action(obs: np.ndarray, rng: np.random.Generator, t: int) -> np.nd
     return (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(np.int64)
 
 
-def test_cartpole_same_step_autoreset_matches_gymnasium_next_step() -> None:
-    """One copy: our stream is Gymnasium's NEXT_STEP stream with its dummy reset steps removed."""
-    venv = make_vec("CartPole-v1", num_envs=1, seed=3)
-    assert venv.backend.kind == "cartpole"
-    raw = gym.make_vec("CartPole-v1", num_envs=1, vectorization_mode="vector_entry_point")
-    assert raw.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
-    np.testing.assert_array_equal(venv.reset(), raw.reset(seed=3)[0])
-    rng = np.random.default_rng(0)
-    obs, ends, ret = venv.reset(seed=3), {"term": 0, "trunc": 0}, 0.0
-    raw.reset(seed=3)
-    for t in range(1400):
-        act = _cartpole_action(obs, rng, t)
-        tr = venv.step(act)
-        o, r, te, tc, _ = raw.step(act)
-        np.testing.assert_array_equal(tr.final_obs, o)
-        np.testing.assert_array_equal(tr.rew, r)
-        np.testing.assert_array_equal(tr.terminated, te)
-        np.testing.assert_array_equal(tr.truncated, tc)
-        ret += float(r[0])
-        if te[0] or tc[0]:
-            o2, r2, *_ = raw.step(act)  # Gymnasium's reset step: reward 0, action ignored
-            assert r2[0] == 0.0
-            np.testing.assert_array_equal(tr.obs, o2)
-            assert not np.array_equal(tr.obs, tr.final_obs)
-            assert tr.episode_return[0] == ret and tr.episode_length[0] == ret
-            ends["term" if te[0] else "trunc"] += 1
-            ret = 0.0
-        else:
-            assert tr.obs is tr.final_obs and np.isnan(tr.episode_return[0])
-        obs = tr.obs
-    assert ends["term"] > 3 and ends["trunc"] >= 1
-
-
 def test_cartpole_many_copies_episode_stats() -> None:
     venv = make_vec("CartPole-v1", num_envs=6, seed=0)
     obs = venv.reset()

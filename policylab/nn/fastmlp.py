@@ -1,0 +1,180 @@
+"""Fast passes of a plain MLP: closed-form backward without autograd, NumPy forward for acting.
+
+For the small networks of RL on a CPU, autograd's bookkeeping (recording the graph, then
+walking it) costs more than the arithmetic: a DQN step of a 256-256 Q-network on a batch of 64
+is ~1 ms eager, of which the matrix products are ~0.3 ms. For ``Linear → φ → … → Linear``
+the backward pass is known in closed form. With ``h_0 = x``, ``z_l = h_{l−1} W_lᵀ + b_l``,
+``h_l = φ(z_l)`` for hidden layers and ``y = z_L``, and ``δ_l = ∂L/∂z_l``:
+
+    ∂L/∂W_l = δ_lᵀ h_{l−1},   ∂L/∂b_l = Σ_rows δ_l,   δ_{l−1} = (δ_l W_l) ⊙ φ'(z_{l−1}),
+
+where φ' is read from the stored outputs: ReLU ``h > 0``, tanh ``1 − h²``.
+
+:func:`mlp_forward` runs the network and keeps the layer inputs (a :class:`Tape`);
+:func:`mlp_backward` takes ``∂L/∂y`` and writes every parameter's ``.grad``. Together with a
+loss whose gradient with respect to the outputs is written out (DQN's Huber loss), one gradient
+step needs no autograd graph at all. :func:`supports` says whether a module has this form;
+callers keep autograd for anything else (dueling heads, other activations).
+
+Acting runs one forward pass on a handful of observations per environment step, where a torch
+call costs several µs of dispatch whatever the size: :func:`numpy_forward` computes the same
+network with NumPy on zero-copy views of the (CPU) parameters, ~3× faster at batch 1-8.
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+_ACTIVATIONS = (nn.ReLU, nn.Tanh)
+
+
+class Tape(NamedTuple):
+    """What :func:`mlp_backward` needs: the network's layers and each layer's input."""
+
+    linears: list[nn.Linear]
+    acts: list[type[nn.Module] | None]
+    """The activation class after each linear layer (None where there is none)."""
+    inputs: list[Tensor]
+    """``h_{l−1}`` for every linear layer ``l`` (``inputs[0]`` is ``x``)."""
+    output: Tensor
+    """The network's output."""
+
+
+_Layers = list[tuple[nn.Linear, type[nn.Module] | None]]
+_CACHE: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, ...], _Layers | None]] = (
+    weakref.WeakKeyDictionary())
+
+
+def _layers(net: nn.Module) -> _Layers | None:
+    """``[(linear, activation class or None), …]`` for a supported network, else None.
+
+    Parsed once per network (acting calls this every env step); a network whose modules are
+    replaced afterwards is parsed again.
+    """
+    key = tuple(map(id, net._modules.values()))
+    hit = _CACHE.get(net)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    layers = _parse(net)
+    _CACHE[net] = (key, layers)
+    return layers
+
+
+def _parse(net: nn.Module) -> _Layers | None:
+    if not isinstance(net, nn.Sequential) or len(net) == 0:
+        return None
+    layers: list[tuple[nn.Linear, type[nn.Module] | None]] = []
+    for m in net:
+        if isinstance(m, nn.Linear) and m.bias is not None:
+            layers.append((m, None))
+        elif type(m) in _ACTIVATIONS and layers and layers[-1][1] is None:
+            layers[-1] = (layers[-1][0], type(m))
+        else:
+            return None
+    return layers
+
+
+def supports(net: nn.Module) -> bool:
+    """True for an ``nn.Sequential`` of biased ``Linear`` layers, each optionally followed by
+    one ReLU or Tanh."""
+    return _layers(net) is not None
+
+
+def mlp_forward(net: nn.Sequential, x: Tensor) -> tuple[Tensor, Tape]:
+    """``net(x)`` for a :func:`supports` network, and the tape for :func:`mlp_backward`.
+
+    Shapes: x ``(B, in_dim)`` → ``(B, out_dim)``. Nothing is recorded for autograd.
+    """
+    if torch.is_grad_enabled():
+        with torch.no_grad():
+            return mlp_forward(net, x)
+    layers = _layers(net)
+    assert layers is not None, "mlp_forward needs a network that fastmlp.supports()"
+    inputs = []
+    h = x
+    for lin, act in layers:
+        inputs.append(h)
+        h = torch.addmm(lin.bias, h, lin.weight.t())
+        if act is nn.ReLU:
+            h = h.relu_()
+        elif act is nn.Tanh:
+            h = h.tanh_()
+    return h, Tape([lin for lin, _ in layers], [act for _, act in layers], inputs, h)
+
+
+def mlp_backward(tape: Tape, grad_out: Tensor) -> None:
+    """Set ``.grad`` of every weight and bias from ``grad_out = ∂L/∂y`` ``(B, out_dim)``.
+
+    Existing gradients are overwritten (not accumulated).
+    """
+    if torch.is_grad_enabled():
+        with torch.no_grad():
+            return mlp_backward(tape, grad_out)
+    delta = grad_out
+    n = len(tape.linears)
+    for i in range(n - 1, -1, -1):
+        # φ' from the stored layer output φ(z_l): ReLU 1[h > 0], tanh 1 − h²
+        out = tape.inputs[i + 1] if i + 1 < n else tape.output
+        if tape.acts[i] is nn.ReLU:
+            delta = torch.ops.aten.threshold_backward(delta, out, 0.0)
+        elif tape.acts[i] is nn.Tanh:
+            delta = torch.ops.aten.tanh_backward(delta, out)
+        lin = tape.linears[i]
+        lin.weight.grad = torch.mm(delta.t(), tape.inputs[i])
+        lin.bias.grad = delta.sum(0)
+        if i > 0:
+            delta = torch.mm(delta, lin.weight)
+
+
+_VIEWS: weakref.WeakKeyDictionary[nn.Module, tuple] = weakref.WeakKeyDictionary()
+
+
+def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]] | None:
+    """``[(Wᵀ, b, activation code), …]`` as NumPy views sharing the parameters' memory, or
+    None where that is not possible (an unsupported network, parameters off the CPU or not
+    float32). Cached per network; rebuilt when a parameter's storage moves."""
+    layers = _layers(net)
+    if layers is None:
+        return None
+    ptrs = tuple(lin.weight.data_ptr() for lin, _ in layers)
+    hit = _VIEWS.get(net)
+    if hit is not None and hit[0] == ptrs and hit[1] is layers:
+        return hit[2]
+    views = None
+    if all(lin.weight.device.type == "cpu" and lin.weight.dtype == torch.float32
+           for lin, _ in layers):
+        # views: in-place optimizer steps and load_state_dict show through without a copy
+        views = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(),
+                  1 if act is nn.ReLU else 2 if act is nn.Tanh else 0) for lin, act in layers]
+    _VIEWS[net] = (ptrs, layers, views)
+    return views
+
+
+def numpy_supports(net: nn.Module) -> bool:
+    """True where :func:`numpy_forward` can run ``net`` (a plain MLP of float32 CPU weights)."""
+    return _numpy_layers(net) is not None
+
+
+def numpy_forward(net: nn.Sequential, x: np.ndarray) -> np.ndarray | None:
+    """``net(x)`` computed with NumPy, or None where :func:`numpy_supports` is False.
+
+    Shapes: x ``(B, in_dim)`` float32 → ``(B, out_dim)`` float32. Values agree with the torch
+    forward to float32 rounding (the matrix-product kernels differ).
+    """
+    views = _numpy_layers(net)
+    if views is None:
+        return None
+    h = x
+    for w_t, b, code in views:
+        h = h @ w_t
+        h += b
+        if code == 1:
+            np.maximum(h, 0.0, out=h)
+        elif code == 2:
+            np.tanh(h, out=h)
+    return h
