@@ -11,10 +11,10 @@ size P and population centre this times, on the same P candidates θ = θ_c + σ
                a 1-copy env and an unbatched forward per step (the way a naive ES evaluates).
 
 Centres (``--centers``): ``init`` is a freshly initialised policy (σ = 0.5: mostly short,
-unequal CartPole episodes — the batched loop runs until its longest member ends, the worst case
-for batching); ``trained`` is the mean of a short CEM run on the task (σ = 0.1: what a
-population looks like once learning works; on CartPole most members then play the full 500
-steps).
+unequal CartPole episodes — the batched loop runs until its longest member ends (``max len``
+steps of all P copies), the worst case for batching); ``trained`` is the mean of a short CEM
+run on the task (σ = 0.1: what a population looks like once learning works; on CartPole most
+members then play the full 500 steps).
 
 A candidate-step is one step of one member's episode (Σ episode lengths; the batched run's
 extra steps of copies that already finished are not counted — they are its overhead). The loop
@@ -78,8 +78,12 @@ def bench(env_id: str, P: int, policy: DeterministicPolicy, theta_c: np.ndarray,
     thetas = theta_c + sigma * rng.standard_normal((P, view.dim))
     venv = make_population_env(env_id, P, seed)
 
+    lengths: list[int] = []
+
     def batched() -> int:
-        return evaluate_population(venv, policy, thetas, 1, seed=seed).steps
+        res = evaluate_population(venv, policy, thetas, 1, seed=seed)
+        lengths[:] = [int(res.episode_lengths.max())]
+        return res.steps
 
     m = min(P, loop_members)
 
@@ -91,7 +95,7 @@ def bench(env_id: str, P: int, policy: DeterministicPolicy, theta_c: np.ndarray,
     venv.close()
     rb, rl = sb / tb, sl / tl
     return {"batched": rb, "loop": rl, "ratio": rb / rl, "steps": sb, "seconds": tb,
-            "mean_len": sb / P}
+            "mean_len": sb / P, "max_len": lengths[0]}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -111,7 +115,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     hidden = tuple(args.hidden)
     print(f"policy: MLP {hidden} tanh; one episode per member; torch threads {args.threads}")
-    print(f"{'env':12s} {'centre':8s} {'P':>5s} {'mean len':>8s} {'batched steps/s':>16s} "
+    print(f"{'env':12s} {'centre':8s} {'P':>5s} {'mean len':>8s} {'max len':>7s} "
+          f"{'batched steps/s':>16s} "
           f"{'loop steps/s':>13s} {'ratio':>7s}")
     for env_id in args.envs:
         for kind in args.centers:
@@ -119,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
             sigma = SIGMA[kind]
             for P in args.sizes:
                 r = bench(env_id, P, policy, theta_c, sigma, args.repeats, args.loop_members)
-                print(f"{env_id:12s} {kind:8s} {P:5d} {r['mean_len']:8.1f} "
+                print(f"{env_id:12s} {kind:8s} {P:5d} {r['mean_len']:8.1f} {r['max_len']:7d} "
                       f"{r['batched']:16,.0f} {r['loop']:13,.0f} {r['ratio']:6.1f}×",
                       flush=True)
 

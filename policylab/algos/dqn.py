@@ -219,8 +219,8 @@ def _train(cfg: Config, run: Run) -> QNetwork:
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
             q, tape = fastmlp.mlp_forward(q_net.q, o)
             grad, stats = dqn_loss_grad(q, a, y, kind=cfg.loss)
-            fastmlp.mlp_backward(tape, grad)
-            adam_step(opt, cfg.max_grad_norm)
+            flat_grad = fastmlp.mlp_backward(tape, grad)
+            adam_step(opt, cfg.max_grad_norm, flat_grad)
             return stats
     else:
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:

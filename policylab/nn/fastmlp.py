@@ -107,14 +107,21 @@ def mlp_forward(net: nn.Sequential, x: Tensor) -> tuple[Tensor, Tape]:
     return h, Tape([lin for lin, _ in layers], [act for _, act in layers], inputs, h)
 
 
-def mlp_backward(tape: Tape, grad_out: Tensor) -> None:
+def mlp_backward(tape: Tape, grad_out: Tensor) -> Tensor:
     """Set ``.grad`` of every weight and bias from ``grad_out = ∂L/∂y`` ``(B, out_dim)``.
 
-    Existing gradients are overwritten (not accumulated).
+    Existing gradients are overwritten (not accumulated). Returns the gradients as one flat
+    vector (in ``net.parameters()`` order) of which every ``.grad`` is a view, so a global-norm
+    clip is one norm and one multiply.
     """
     if torch.is_grad_enabled():
         with torch.no_grad():
             return mlp_backward(tape, grad_out)
+    sizes = []
+    for lin in tape.linears:
+        sizes += [lin.weight.numel(), lin.bias.numel()]
+    flat = torch.empty(sum(sizes), dtype=grad_out.dtype, device=grad_out.device)
+    views = flat.split(sizes)
     delta = grad_out
     n = len(tape.linears)
     for i in range(n - 1, -1, -1):
@@ -125,10 +132,13 @@ def mlp_backward(tape: Tape, grad_out: Tensor) -> None:
         elif tape.acts[i] is nn.Tanh:
             delta = torch.ops.aten.tanh_backward(delta, out)
         lin = tape.linears[i]
-        lin.weight.grad = torch.mm(delta.t(), tape.inputs[i])
-        lin.bias.grad = delta.sum(0)
+        w_grad = views[2 * i].view(lin.weight.shape)
+        torch.mm(delta.t(), tape.inputs[i], out=w_grad)
+        lin.weight.grad = w_grad
+        lin.bias.grad = torch.sum(delta, 0, out=views[2 * i + 1])
         if i > 0:
             delta = torch.mm(delta, lin.weight)
+    return flat
 
 
 _VIEWS: weakref.WeakKeyDictionary[nn.Module, tuple] = weakref.WeakKeyDictionary()

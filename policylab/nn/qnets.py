@@ -44,7 +44,7 @@ def dense(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "r
 
 
 NUMPY_ACT_MAX_BATCH = 64
-"""Up to this many observations ``act`` runs the network with NumPy (:mod:`~policylab.nn.fastmlp`)."""
+"""Up to this many observations ``act`` runs the network with NumPy (see ``fastmlp``)."""
 
 
 class QNetwork(nn.Module):
@@ -74,6 +74,9 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: Tensor) -> Tensor:
         if not self.dueling:
+            if not torch.is_grad_enabled() and fastmlp.supports(self.q):
+                # inference (targets, evaluation): no module calls, activations in place
+                return fastmlp.mlp_forward(self.q, obs)[0]
             return self.q(obs)
         h = self.torso_act(self.torso(obs))
         adv = self.advantage(h)
@@ -217,19 +220,25 @@ def adam(params, lr: float) -> torch.optim.Adam:
 
 
 @torch.no_grad()
-def adam_step(opt: torch.optim.Adam, max_grad_norm: float | None = None) -> None:
+def adam_step(opt: torch.optim.Adam, max_grad_norm: float | None = None,
+              flat_grad: Tensor | None = None) -> None:
     """``opt.step()`` then ``zero_grad``, as one fused-kernel call on ``opt``'s own state.
 
     Same maths and the same state tensors as ``torch.optim.Adam(fused=True)`` (so checkpoints
     and ``opt.step()`` stay interchangeable), without its per-call bookkeeping, which costs more
     than the update itself for small networks (~0.5 ms per step measured). Parameters without a
-    gradient are skipped, as Adam does. Optional global-norm gradient clipping.
+    gradient are skipped, as Adam does. Optional global-norm gradient clipping; ``flat_grad``,
+    a vector of which all the gradients are views (:func:`policylab.nn.fastmlp.mlp_backward`
+    returns one), makes the clip one norm and one multiply.
     Falls back to ``opt.step()`` where the fused kernel is missing or the group is not plain Adam.
     """
     group = opt.param_groups[0]
     params = [p for g in opt.param_groups for p in g["params"] if p.grad is not None]
     grads = [p.grad for p in params]
-    if max_grad_norm is not None and grads:
+    if max_grad_norm is not None and flat_grad is not None:
+        norm = torch.linalg.vector_norm(flat_grad)
+        flat_grad.mul_(torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0))
+    elif max_grad_norm is not None and grads:
         norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
         torch._foreach_mul_(grads, torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0))
     plain = (len(opt.param_groups) == 1 and not group["weight_decay"] and not group["amsgrad"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torch import nn
@@ -60,3 +62,27 @@ def test_rejects_other_optimizers():
     net = nn.Linear(2, 2)
     with pytest.raises(TypeError, match="torch.optim.Adam"):
         make_train_step(net, loss_fn, torch.optim.SGD(net.parameters(), lr=0.1), None)
+
+
+def test_functional_step_follows_a_reloaded_optimizer():
+    """The cached θ/m/v lists are rebuilt after load_state_dict replaces Adam's state."""
+    x, y = torch.randn(32, 3), torch.randn(32, 2)
+    idx = torch.arange(32)
+    a, opt_a = _setup()
+    b, opt_b = _setup()
+    step_a = make_train_step(a, loss_fn, opt_a, 1.0)
+    step_b = make_train_step(b, loss_fn, opt_b, 1.0, functional=True)
+    for _ in range(3):
+        step_a(x, y, idx)
+        step_b(x, y, idx)
+    snapshot = {k: v.clone() if torch.is_tensor(v) else v for k, v in a.state_dict().items()}
+    opt_snapshot = copy.deepcopy(opt_a.state_dict())
+    # b resumes from a's checkpoint: new parameter values and new Adam state tensors
+    b.load_state_dict(snapshot)
+    opt_b.load_state_dict(opt_snapshot)
+    for _ in range(3):
+        step_a(x, y, idx)
+        step_b(x, y, idx)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
+        assert float(opt_b.state[pb]["step"]) == 6.0

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from policylab.algos.dqn import dqn_loss, dqn_loss_grad
-from policylab.nn import fastmlp
+from policylab.nn import ActorCritic, fastmlp
 from policylab.nn.qnets import QNetwork, dense
 
 
@@ -54,3 +56,71 @@ def test_dqn_loss_grad_matches_autograd_of_dqn_loss(kind: str) -> None:
     for n, p in q_net.named_parameters():
         torch.testing.assert_close(p.grad, want[n], rtol=1e-5, atol=1e-7)
     torch.testing.assert_close(q_net.act(obs), q_net(obs).argmax(-1))
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh"])
+def test_numpy_forward_equals_torch_and_follows_parameter_updates(activation: str) -> None:
+    torch.manual_seed(2)
+    net = dense(4, (16, 16), 3, activation)
+    x = torch.randn(5, 4)
+    np.testing.assert_allclose(backprop_np(net, x), net(x).detach().numpy(), atol=1e-5)
+    opt = torch.optim.Adam(net.parameters(), lr=0.1)
+    net(x).pow(2).sum().backward()
+    opt.step()  # in place: the cached NumPy views see the new weights
+    np.testing.assert_allclose(backprop_np(net, x), net(x).detach().numpy(), atol=1e-5)
+    other = dense(4, (16, 16), 3, activation)
+    net.load_state_dict(other.state_dict())
+    np.testing.assert_allclose(backprop_np(net, x), other(x).detach().numpy(), atol=1e-5)
+    net[0] = nn.Linear(4, 16)  # a replaced module is parsed again
+    np.testing.assert_allclose(backprop_np(net, x), net(x).detach().numpy(), atol=1e-5)
+
+
+def backprop_np(net: nn.Sequential, x: torch.Tensor) -> np.ndarray:
+    out = fastmlp.numpy_forward(net, x.numpy())
+    assert out is not None and out.dtype == np.float32
+    return out
+
+
+def test_numpy_forward_declines_what_it_cannot_run() -> None:
+    assert fastmlp.numpy_forward(nn.Sequential(nn.Linear(3, 2), nn.ELU()), np.zeros((1, 3))) is None
+    double = dense(3, (4,), 2).double()
+    assert fastmlp.numpy_forward(double, np.zeros((1, 3))) is None
+    assert not fastmlp.numpy_supports(double)
+
+
+def test_act_logp_samples_like_the_torch_distribution() -> None:
+    """Same torch generator draws → the same actions, and logp = log π(a|s) of the torch path."""
+    box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    for action_space in (gym.spaces.Discrete(4), gym.spaces.Box(-1.0, 1.0, (2,), np.float32)):
+        torch.manual_seed(3)
+        ac = ActorCritic(box, action_space, (16, 16))
+        obs = torch.randn(9, 3)
+        torch.manual_seed(7)
+        a, logp, v = ac.act_logp(obs)
+        assert v is None
+        torch.manual_seed(7)
+        d = ac.dist(obs)
+        want = d.sample()
+        if ac.discrete:
+            assert a.dtype == torch.long
+            torch.testing.assert_close(a, want)
+        else:
+            torch.testing.assert_close(a, want, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(logp, d.log_prob(a).detach(), rtol=1e-5, atol=1e-5)
+
+
+def test_flat_gradient_is_shared_and_clips_like_the_per_tensor_path() -> None:
+    from policylab.nn.qnets import adam, adam_step
+
+    torch.manual_seed(4)
+    a, b = dense(3, (6,), 2), dense(3, (6,), 2)
+    b.load_state_dict(a.state_dict())
+    oa, ob = adam(a.parameters(), 0.1), adam(b.parameters(), 0.1)
+    x, w = torch.randn(7, 3), torch.randn(7, 2) * 50  # a norm far above the clip
+    for net, opt, use_flat in ((a, oa, False), (b, ob, True)):
+        out, tape = fastmlp.mlp_forward(net, x)
+        flat = fastmlp.mlp_backward(tape, w)
+        torch.testing.assert_close(flat, torch.cat([p.grad.flatten() for p in net.parameters()]))
+        adam_step(opt, 0.5, flat if use_flat else None)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pa, pb)

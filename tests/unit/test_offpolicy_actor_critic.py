@@ -3,6 +3,7 @@ temperature's direction, the squashed-Gaussian log-density, the batched twin-cri
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -106,3 +107,15 @@ def test_adam_step_equals_torch_adam():
     for pa, pb in zip(a.parameters(), b.parameters()):
         torch.testing.assert_close(pa, pb)
         assert pb.grad is None
+    # a resumed optimizer (new state tensors) is followed, not the cached old ones
+    ob.load_state_dict(copy.deepcopy(oa.state_dict()))
+    for _ in range(2):
+        oa.zero_grad()
+        a(x).pow(2).sum().backward()
+        torch.nn.utils.clip_grad_norm_(a.parameters(), 0.5)
+        oa.step()
+        b(x).pow(2).sum().backward()
+        adam_step(ob, 0.5)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pa, pb)
+        assert float(ob.state[pb]["step"]) == 6.0
