@@ -130,20 +130,9 @@ def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimiz
         # inside the graph and copy it to the others.
         t = steps[0]
         lr = torch.tensor(float(opt.param_groups[0]["lr"]))
-        # Dynamo re-checks ~50 guards (about one per tensor argument) on every call, ~5% of a
-        # step here (measured). When the call matches the last one that ran guarded (the same
-        # list objects; the same shapes, dtypes, strides and requires_grad), skip that check;
-        # anything else goes through the guards again.
-        sig = (id(theta), *[(x.shape, x.dtype, x.stride(), x.requires_grad) for x in tensors]
-               ) if compile else None
         try:
             with torch.no_grad():
-                if sig is not None and sig == state.get("sig"):
-                    with torch.compiler.set_stance(skip_guard_eval_unsafe=True):
-                        aux = compiled(theta, m, v, t, lr, *tensors)
-                else:
-                    aux = compiled(theta, m, v, t, lr, *tensors)
-                    state["sig"] = sig
+                aux = compiled(theta, m, v, t, lr, *tensors)
         except Exception as e:  # no C++ compiler, unsupported platform, ...: stay correct
             warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); using the eager "
                           "train step", stacklevel=2)
