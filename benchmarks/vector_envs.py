@@ -4,9 +4,7 @@ For every task and number of copies N it times, with random actions generated be
 fixed wall-time budget per cell:
 
 - ``gym sync``   gymnasium.vector.SyncVectorEnv of N ``gym.make(id)`` (the baseline);
-- ``native``     the NumPy vector env stepped directly (policylab tasks), or Gymnasium's own
-                 vector entry point (CartPole-v1, ``CartPoleVectorEnv``; its NEXT_STEP
-                 reset steps count as steps);
+- ``native``     policylab's NumPy vector env (``policylab/<id>``) stepped directly;
 - ``VecEnv``     policylab's ``make_vec(id, N)`` (what algorithms use: action rescaling, NaN
                  checks, same-step autoreset, episode statistics on top of ``native``).
 
@@ -75,12 +73,9 @@ def bench_cell(
     )
     sync.close()
 
-    if env_id == "CartPole-v1":
-        native = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
-    else:
-        native = gym.make_vec(
-            f"policylab/{env_id}", num_envs=n, vectorization_mode="vector_entry_point"
-        )
+    native = gym.make_vec(
+        f"policylab/{env_id}", num_envs=n, vectorization_mode="vector_entry_point"
+    )
     native.reset(seed=0)
     step = native.step_arrays if hasattr(native, "step_arrays") else native.step
     out["native"] = _rate(step, _actions(native.single_action_space, n, rng), n, seconds, clock)
@@ -114,11 +109,7 @@ def main(argv: list[str] | None = None) -> None:
 
     header = f"{'env':<26}{'N':>6}{'gym sync':>11}{'native':>11}{'VecEnv':>11}"
     header += f"{'native/sync':>13}{'VecEnv/sync':>13}{'VecEnv/native':>15}"
-    print(
-        f"env-steps per {args.clock}-clock second, {args.seconds:g} s per cell (native for "
-        "CartPole-v1 = "
-        "Gymnasium's CartPoleVectorEnv)"
-    )
+    print(f"env-steps per {args.clock}-clock second, {args.seconds:g} s per cell")
     print(header)
     print("-" * len(header))
     for env_id in args.envs:
