@@ -97,25 +97,20 @@ def test_adam_step_equals_torch_adam():
     b.load_state_dict(a.state_dict())
     oa, ob = torch.optim.Adam(a.parameters(), lr=0.01), adam(b.parameters(), 0.01)
     x = torch.randn(8, 3)
-    for _ in range(4):
-        oa.zero_grad()
-        a(x).pow(2).sum().backward()
-        torch.nn.utils.clip_grad_norm_(a.parameters(), 0.5)
-        oa.step()
-        b(x).pow(2).sum().backward()
-        adam_step(ob, 0.5)
-    for pa, pb in zip(a.parameters(), b.parameters()):
-        torch.testing.assert_close(pa, pb)
-        assert pb.grad is None
+
+    def steps(n: int) -> None:  # n clipped Adam steps on each, then compare
+        for _ in range(n):
+            oa.zero_grad()
+            a(x).pow(2).sum().backward()
+            torch.nn.utils.clip_grad_norm_(a.parameters(), 0.5)
+            oa.step()
+            b(x).pow(2).sum().backward()
+            adam_step(ob, 0.5)
+        for pa, pb in zip(a.parameters(), b.parameters()):
+            torch.testing.assert_close(pa, pb)
+            assert pb.grad is None and float(ob.state[pb]["step"]) == float(oa.state[pa]["step"])
+
+    steps(4)
     # a resumed optimizer (new state tensors) is followed, not the cached old ones
     ob.load_state_dict(copy.deepcopy(oa.state_dict()))
-    for _ in range(2):
-        oa.zero_grad()
-        a(x).pow(2).sum().backward()
-        torch.nn.utils.clip_grad_norm_(a.parameters(), 0.5)
-        oa.step()
-        b(x).pow(2).sum().backward()
-        adam_step(ob, 0.5)
-    for pa, pb in zip(a.parameters(), b.parameters()):
-        torch.testing.assert_close(pa, pb)
-        assert float(ob.state[pb]["step"]) == 6.0
+    steps(2)
