@@ -239,9 +239,7 @@ def _train(cfg: Config, run: Run) -> QNetwork:
                                  cfg.exploration_fraction)
             if run.timesteps < cfg.learning_starts:
                 eps = 1.0
-            act = epsilon_greedy(
-                lambda: q_net.act(torch.as_tensor(obs, dtype=torch.float32)).numpy(),  # noqa: B023
-                eps, n_actions, N, rng)
+            act = epsilon_greedy(lambda: q_net.act_numpy(obs), eps, n_actions, N, rng)  # noqa: B023
             tr = run.env.step(act)
             # next state is the true s_{t+1}; only termination stops bootstrapping
             replay.add(obs, act, tr.rew, tr.final_obs, tr.terminated, tr.truncated)

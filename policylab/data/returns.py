@@ -50,6 +50,15 @@ def _gae_torch(
     # A_t = δ_t + γλ (1 − done_t) A_{t+1},  A_T = 0                — backward over T only
     coef = (gamma * gae_lambda) * (1.0 - done)
     adv = torch.empty_like(delta)
+    if delta.device.type == "cpu" and not delta.requires_grad:
+        # the same recursion on NumPy views: ~1 µs per operation instead of ~4 for torch's
+        d, c, a = delta.numpy(), coef.numpy(), adv.numpy()
+        last_np = np.zeros(d.shape[1:], dtype=d.dtype)  # A_T = 0
+        for t in range(d.shape[0] - 1, -1, -1):
+            last_np *= c[t]
+            last_np += d[t]
+            a[t] = last_np
+        return adv, adv + value
     last = delta.new_zeros(delta.shape[1:])  # A_T = 0
     for t in range(delta.shape[0] - 1, -1, -1):
         last = delta[t] + coef[t] * last

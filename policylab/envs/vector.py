@@ -376,13 +376,15 @@ class VecEnv:
                     "integer actions; pass one action per copy"
                 )
             a = a.reshape(self.num_envs)
-        if a.min() < self._act_lo or a.max() > self._act_hi:
+        a = a.astype(np.int64, copy=False)
+        # one reduction: a − lo read as unsigned puts negatives above n − 1 too
+        if (a - self._act_lo).view(np.uint64).max() > self._act_hi - self._act_lo:
             bad = int(np.flatnonzero((a < self._act_lo) | (a > self._act_hi))[0])
             raise EnvError(
                 f"action {int(a[bad])} for environment copy {bad} is outside "
                 f"{{{self._act_lo}, ..., {self._act_hi}}}; pass actions in that range"
             )
-        return a.astype(np.int64, copy=False)
+        return a
 
     def _raise_nonfinite(self, x: np.ndarray, what: str, on_reset: bool = False) -> None:
         bad = ~np.isfinite(x.reshape(self.num_envs, -1)).all(axis=1)

@@ -21,6 +21,7 @@ import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -82,6 +83,15 @@ class QNetwork(nn.Module):
         adv = self.advantage(h)
         # Q = V + A − mean_a A  (identifiable: the mean advantage is zero)
         return self.value(h) + adv - adv.mean(dim=-1, keepdim=True)
+
+    def act_numpy(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`act` for a NumPy batch ``(B, obs_dim)`` → ``(B,)`` int64 (the per-env-step
+        call of DQN's ε-greedy loop: no tensor round trip where the NumPy forward runs)."""
+        if not self.dueling and obs.shape[0] <= NUMPY_ACT_MAX_BATCH:
+            q = fastmlp.numpy_forward(self.q, np.asarray(obs, dtype=np.float32))
+            if q is not None:
+                return q.argmax(axis=-1)
+        return self.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()
 
     def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
         """Greedy actions argmax_a Q(s, a), without gradients; exploration (ε-greedy) is the

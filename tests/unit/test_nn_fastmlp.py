@@ -56,6 +56,7 @@ def test_dqn_loss_grad_matches_autograd_of_dqn_loss(kind: str) -> None:
     for n, p in q_net.named_parameters():
         torch.testing.assert_close(p.grad, want[n], rtol=1e-5, atol=1e-7)
     torch.testing.assert_close(q_net.act(obs), q_net(obs).argmax(-1))
+    np.testing.assert_array_equal(q_net.act_numpy(obs.numpy()), q_net(obs).argmax(-1).numpy())
 
 
 @pytest.mark.parametrize("activation", ["relu", "tanh"])
