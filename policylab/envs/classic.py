@@ -15,6 +15,7 @@ faster array methods :meth:`NativeVectorEnv.step_arrays` / :meth:`NativeVectorEn
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, ClassVar
 
@@ -95,20 +96,44 @@ class NativeVectorEnv(gym.vector.VectorEnv):
     ) -> None:
         if render_mode is not None:
             raise gym.error.Error(f"{type(self).__name__} does not render; pass render_mode=None")
-        self.num_envs = int(num_envs)
         self.max_episode_steps = (
             self.default_max_episode_steps if max_episode_steps is None else max_episode_steps
         )
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.state = np.zeros((len(self.state_names), self.num_envs))  # (S, N)
-        self.steps = np.zeros(self.num_envs, dtype=np.int64)  # steps into the current episode
         self.rngs: list[np.random.Generator] | None = None  # one per copy, made on first reset
+        self._alloc(int(num_envs))
+
+    def _alloc(self, n: int) -> None:
+        """Size every per-copy array for ``n`` copies (subclasses add their own)."""
+        self.num_envs = n
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.state = np.zeros((len(self.state_names), n))  # (S, N)
+        self.steps = np.zeros(n, dtype=np.int64)  # steps into the current episode
         # read-only constants returned by steps that never terminate / have a constant reward
-        self._never = np.zeros(self.num_envs, dtype=bool)
+        self._never = np.zeros(n, dtype=bool)
         self._never.flags.writeable = False
-        self._minus_one = np.full(self.num_envs, -1.0)
+        self._minus_one = np.full(n, -1.0)
         self._minus_one.flags.writeable = False
+
+    def subset(self, idx: np.ndarray) -> NativeVectorEnv:
+        """A new env of the copies ``idx`` in their current state, sharing their generators.
+
+        Stepping it continues those copies' episodes exactly as stepping this env would (their
+        generators advance in both); this env is left as it was. Population evaluation uses it
+        to stop stepping copies whose episode has already ended.
+        """
+        if self.rngs is None:
+            raise gym.error.ResetNeeded(f"call {type(self).__name__}.reset() before subset()")
+        idx = np.asarray(idx, dtype=np.int64)
+        extra = self._extra_state()
+        new = copy.copy(self)
+        new._alloc(len(idx))
+        new.state = self.state[:, idx].copy()
+        new.steps = self.steps[idx].copy()
+        new.rngs = [self.rngs[i] for i in idx]
+        for k, v in extra.items():
+            setattr(new, f"_{k}", np.asarray(v)[idx].copy())
+        return new
 
     # --- hooks -------------------------------------------------------------------------------
     def _initial_state(self, rng: np.random.Generator) -> np.ndarray:
@@ -249,9 +274,12 @@ class CartPoleVectorEnv(NativeVectorEnv):
         self.single_observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.single_action_space = spaces.Discrete(2)
         super().__init__(num_envs, max_episode_steps, render_mode)
-        self._ones = np.ones(self.num_envs)
+
+    def _alloc(self, n: int) -> None:
+        super()._alloc(n)
+        self._ones = np.ones(n)
         self._ones.flags.writeable = False
-        self._deriv = np.empty((4, self.num_envs))  # (4, N) scratch for the Euler step
+        self._deriv = np.empty((4, n))  # (4, N) scratch for the Euler step
 
     def _initial_state(self, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(low=-0.05, high=0.05, size=(4,))
@@ -418,7 +446,10 @@ class MountainCarContinuousVectorEnv(NativeVectorEnv):
             low=self.min_action, high=self.max_action, shape=(1,), dtype=np.float32
         )
         super().__init__(num_envs, max_episode_steps, render_mode)
-        self._fresh = np.ones(self.num_envs, dtype=bool)
+
+    def _alloc(self, n: int) -> None:
+        super()._alloc(n)
+        self._fresh = np.ones(n, dtype=bool)
 
     def _initial_state(self, rng: np.random.Generator) -> np.ndarray:
         return np.array([rng.uniform(low=-0.6, high=-0.4), 0])

@@ -80,6 +80,10 @@ class NativeBackend:
         self.get_state = env.get_state_arrays
         self.set_state = env.set_state_arrays
 
+    def subset(self, idx: np.ndarray) -> NativeBackend:
+        """The copies ``idx`` as their own backend (see ``NativeVectorEnv.subset``)."""
+        return NativeBackend(self.env.subset(idx))
+
     def close(self) -> None:
         self.env.close()
 
@@ -264,6 +268,28 @@ class VecEnv:
             episode_return,
             episode_length,
         )
+
+    def subset(self, idx: np.ndarray) -> VecEnv | None:
+        """A VecEnv of the copies ``idx`` that continues their episodes from where they are
+        (running statistics included, generators shared), or None where the backend cannot
+        split (a synchronous env of arbitrary Gymnasium envs). This env is left as it was.
+
+        Population evaluation steps only the copies whose episode is still running this way.
+        """
+        if self._needs_reset:
+            raise EnvError("subset() was called before reset(); call venv.reset() first")
+        split = getattr(self._backend, "subset", None)
+        if split is None:
+            return None
+        idx = np.asarray(idx, dtype=np.int64)
+        new = VecEnv(split(idx), env_id=self.env_id, rescale_actions=self.rescale_actions)
+        assert self._obs is not None
+        new._obs = self._obs[idx]
+        new._ep_return = self._ep_return[idx].copy()
+        new._ep_length = self._ep_length[idx].copy()
+        new._step_count = self._step_count
+        new._seed_used, new._needs_reset = True, False
+        return new
 
     def get_state(self) -> dict[str, Any] | None:
         """Exact simulator state for resumable training, or None where the env cannot give it.

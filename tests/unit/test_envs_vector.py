@@ -221,3 +221,41 @@ def test_discrete_observations_are_one_hot() -> None:
     for _ in range(20):
         t = venv.step(np.array([1, 2]))
         assert (t.obs.sum(1) == 1).all() and (t.final_obs.sum(1) == 1).all()
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCarContinuous-v0", "Acrobot-v1"])
+def test_subset_continues_the_chosen_copies_exactly(env_id: str) -> None:
+    """A subset VecEnv steps copies idx exactly as the full env would (resets included)."""
+    n, idx = 6, np.array([1, 4, 5])
+    full, twin = make_vec(env_id, num_envs=n, seed=3), make_vec(env_id, num_envs=n, seed=3)
+    full.reset()
+    twin.reset()
+    rng = np.random.default_rng(0)
+
+    def actions(m: int) -> np.ndarray:
+        space = full.single_action_space
+        if isinstance(space, spaces.Discrete):
+            return rng.integers(0, int(space.n), size=m)
+        return rng.uniform(-1, 1, size=(m, *space.shape)).astype(np.float32)
+
+    for _ in range(7):  # some history before the split
+        a = actions(n)
+        full.step(a)
+        twin.step(a)
+    sub = twin.subset(idx)
+    assert sub is not None and sub.num_envs == 3
+    ends = 0
+    for _ in range(1100):  # past a time limit of each env (MountainCarContinuous: 999)
+        a = actions(n)
+        tf, ts = full.step(a), sub.step(a[idx])
+        for name in ("obs", "rew", "terminated", "truncated", "final_obs"):
+            np.testing.assert_array_equal(getattr(tf, name)[idx], getattr(ts, name))
+        np.testing.assert_array_equal(tf.episode_length[idx], ts.episode_length)
+        ends += int(ts.episode_length.astype(bool).sum())
+    assert ends > 0
+
+
+def test_subset_of_a_sync_env_is_none() -> None:
+    venv = make_vec(lambda: gym.make("CartPole-v1"), num_envs=3, seed=0)
+    venv.reset()
+    assert venv.subset(np.array([0, 2])) is None
