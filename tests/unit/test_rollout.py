@@ -183,26 +183,16 @@ def test_for_spaces() -> None:
     assert buf.obs.shape == buf.final_obs.shape == (5, 3, 2)
 
 
-def test_actor_critic_rollout() -> None:
+@pytest.mark.parametrize("act_name", ["act_value", "act_logp"])
+def test_actor_critic_rollout(act_name: str) -> None:
+    """act_value gives V per step; act_logp gives none, and collect fills V(s_t) and
+    V(s_{t+1}) in one batched call — the same buffer either way."""
     torch.manual_seed(0)
     space = gym.spaces.Discrete(2)
     buf = RolloutBuffer.for_spaces(5, 3, OBS_SPACE, space)
     ac = ActorCritic(OBS_SPACE, space, hidden=(8,))
     venv = CounterVecEnv([2, 3, 4])
-    collect(venv, buf, venv.reset(), ac.act_value, ac.value)
-    torch.testing.assert_close(buf.logp, ac.dist(buf.obs).log_prob(buf.act))
-    torch.testing.assert_close(buf.value, ac.value(buf.obs).detach())
-    torch.testing.assert_close(buf.next_value, ac.value(buf.final_obs).detach())
-
-
-def test_actor_only_rollout_gets_batched_values() -> None:
-    """act_logp returns no value: collect fills V(s_t) and V(s_{t+1}) in one batched call."""
-    torch.manual_seed(0)
-    space = gym.spaces.Discrete(2)
-    buf = RolloutBuffer.for_spaces(5, 3, OBS_SPACE, space)
-    ac = ActorCritic(OBS_SPACE, space, hidden=(8,))
-    venv = CounterVecEnv([2, 3, 4])
-    collect(venv, buf, venv.reset(), ac.act_logp, ac.value)
+    collect(venv, buf, venv.reset(), getattr(ac, act_name), ac.value)
     torch.testing.assert_close(buf.logp, ac.dist(buf.obs).log_prob(buf.act), rtol=1e-5,
                                atol=1e-5)
     torch.testing.assert_close(buf.value, ac.value(buf.obs).detach())
