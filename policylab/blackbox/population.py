@@ -236,40 +236,33 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
     active = np.ones(N, dtype=bool)  # (N,) still in its first episode
     ep_ret = np.zeros(N)  # (N,) float64
     ep_len = np.zeros(N, dtype=np.int64)  # (N,)
-    env, rows = venv, None  # rows: the copies `env` holds (None: all N)
-    full = None  # (N, *obs_shape) observations handed to the policy once env holds a subset
+    env: VecEnv = venv
+    rows: slice | np.ndarray = slice(None)  # the copies `env` holds (all N at first)
+    full = None  # (N, *obs_shape) what the policy sees once `env` holds a subset
     while active.any():
         members = active.reshape(P, k).any(axis=1)  # (P,) members with a copy still playing
-        live = active if rows is None else active[rows]  # (len(env),)
+        live = active[rows]  # (len(env),)
         if 2 * int(live.sum()) <= len(live) and len(live) >= SUBSET_MIN_COPIES:
             # most copies have finished: go on stepping only the running ones (same
             # episodes, generators shared) instead of stepping and resetting finished ones
-            sub = env.subset(np.flatnonzero(live))
+            keep = np.flatnonzero(live)
+            sub = env.subset(keep)
             if sub is not None:
-                keep = np.flatnonzero(live)
-                rows = keep if rows is None else rows[keep]
+                rows = keep if isinstance(rows, slice) else rows[keep]
                 env, obs, live = sub, obs[keep], live[keep]
                 if full is None:
                     full = np.zeros((N, *obs.shape[1:]), dtype=np.float32)
-        if rows is None:
-            act = pop.act(torch.as_tensor(obs, dtype=torch.float32), members).numpy()
-        else:
+        if full is not None:
             full[rows] = obs
-            act = pop.act(torch.from_numpy(full), members).numpy()[rows]
+        act = pop.act(torch.as_tensor(obs if full is None else full, dtype=torch.float32),
+                      members).numpy()[rows]
         tr = env.step(act)
+        ep_ret[rows] += np.where(live, tr.rew, 0.0)
+        ep_len[rows] += live
         done = tr.terminated | tr.truncated
-        if rows is None:
-            ep_ret += np.where(active, tr.rew, 0.0)
-            ep_len += active
-        else:
-            ep_ret[rows] += np.where(live, tr.rew, 0.0)
-            ep_len[rows] += live
         if max_episode_steps is not None:
-            done = done | ((ep_len if rows is None else ep_len[rows]) >= max_episode_steps)
-        if rows is None:
-            active &= ~done
-        else:
-            active[rows] &= ~done
+            done = done | (ep_len[rows] >= max_episode_steps)
+        active[rows] &= ~done
         obs = tr.obs
     ep_ret, ep_len = ep_ret.reshape(P, k), ep_len.reshape(P, k)
     return PopulationResult(ep_ret.mean(axis=1), ep_ret, ep_len, int(ep_len.sum()))

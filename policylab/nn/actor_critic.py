@@ -30,9 +30,6 @@ from policylab.nn.mlp import HIDDEN_GAIN, init_linear, make_activation, mlp
 VALUE_OUT_GAIN = 1.0
 """Orthogonal gain of the value output layer."""
 
-NUMPY_ACT_MAX_BATCH = 64
-"""Up to this many observations :meth:`ActorCritic.act_logp` runs the actor with NumPy."""
-
 
 def torso(in_dim: int, hidden: Sequence[int], activation: str = "tanh") -> nn.Module:
     """Hidden layers only, ``(*, in_dim) → (*, hidden[-1])``, each followed by the activation.
@@ -187,7 +184,7 @@ class ActorCritic(nn.Module):
         """
         with torch.no_grad():
             x = self._flat(obs)
-            if x.shape[0] <= NUMPY_ACT_MAX_BATCH and x.device.type == "cpu":
+            if x.shape[0] <= fastmlp.NUMPY_ACT_MAX_BATCH and x.device.type == "cpu":
                 out = fastmlp.numpy_forward(self._actor_net, x.numpy())
                 if out is not None:  # None: not a plain MLP, or not on the CPU
                     return (*self.pi.sample_numpy(out), None)

@@ -32,6 +32,10 @@ from torch import Tensor, nn
 
 _ACTIVATIONS = (nn.ReLU, nn.Tanh)
 
+NUMPY_ACT_MAX_BATCH = 64
+"""Acting (``QNetwork.act``, ``ActorCritic.act_logp``) uses :func:`numpy_forward` up to this many
+observations; beyond it torch's kernels win."""
+
 
 class Tape(NamedTuple):
     """What :func:`mlp_backward` needs: the network's layers and each layer's input."""
@@ -147,7 +151,8 @@ _VIEWS: weakref.WeakKeyDictionary[nn.Module, tuple] = weakref.WeakKeyDictionary(
 def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]] | None:
     """``[(Wᵀ, b, activation code), …]`` as NumPy views sharing the parameters' memory, or
     None where that is not possible (an unsupported network, parameters off the CPU or not
-    float32). Cached per network; rebuilt when a parameter's storage moves."""
+    float32). Cached per network; rebuilt when a weight's storage moves (``.to()``,
+    reassigned ``.data``; in-place updates keep it)."""
     layers = _layers(net)
     if layers is None:
         return None

@@ -17,7 +17,6 @@ policy's space (Box actions in [−1, 1]; the environment rescales).
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
@@ -27,6 +26,7 @@ from torch import Tensor, nn
 
 from policylab.nn import fastmlp
 from policylab.nn.mlp import make_activation
+from policylab.optim.fused import adam_state_lists
 
 __all__ = ["DeterministicActor", "EnsembleLinear", "EnsembleQ", "QNetwork", "TanhGaussianActor",
            "adam", "adam_step", "dense", "flush_denormal", "polyak"]
@@ -42,10 +42,6 @@ def dense(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "r
         last = int(width)
     layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
-
-
-NUMPY_ACT_MAX_BATCH = 64
-"""Up to this many observations ``act`` runs the network with NumPy (see ``fastmlp``)."""
 
 
 class QNetwork(nn.Module):
@@ -87,7 +83,7 @@ class QNetwork(nn.Module):
     def act_numpy(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`act` for a NumPy batch ``(B, obs_dim)`` → ``(B,)`` int64 (the per-env-step
         call of DQN's ε-greedy loop: no tensor round trip where the NumPy forward runs)."""
-        if not self.dueling and obs.shape[0] <= NUMPY_ACT_MAX_BATCH:
+        if not self.dueling and obs.shape[0] <= fastmlp.NUMPY_ACT_MAX_BATCH:
             q = fastmlp.numpy_forward(self.q, np.asarray(obs, dtype=np.float32))
             if q is not None:
                 return q.argmax(axis=-1)
@@ -96,7 +92,7 @@ class QNetwork(nn.Module):
     def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
         """Greedy actions argmax_a Q(s, a), without gradients; exploration (ε-greedy) is the
         trainer's job."""
-        if (not self.dueling and obs.ndim == 2 and obs.shape[0] <= NUMPY_ACT_MAX_BATCH
+        if (not self.dueling and obs.ndim == 2 and obs.shape[0] <= fastmlp.NUMPY_ACT_MAX_BATCH
                 and obs.device.type == "cpu"):
             # acting runs once per env step: NumPy is ~3× faster than torch on a few rows
             q = fastmlp.numpy_forward(self.q, obs.numpy(force=True))
@@ -256,7 +252,7 @@ def adam_step(opt: torch.optim.Adam, max_grad_norm: float | None = None,
     if not plain:
         opt.step()
     else:
-        exp_avgs, exp_avg_sqs, steps = _adam_state(opt, params)
+        exp_avgs, exp_avg_sqs, steps = adam_state_lists(opt, params)
         torch._foreach_add_(steps, 1.0)
         beta1, beta2 = group["betas"]
         torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False,
@@ -264,35 +260,6 @@ def adam_step(opt: torch.optim.Adam, max_grad_norm: float | None = None,
                            eps=group["eps"], maximize=False)
     for p in params:
         p.grad = None
-
-
-_STATE_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
-    weakref.WeakKeyDictionary())
-
-
-def _adam_state(opt: torch.optim.Adam, params: list[Tensor]
-                ) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
-    """Adam's (exp_avg, exp_avg_sq, step) lists for ``params``, created as Adam(fused=True)
-    creates them. The lists are cached per optimizer (building them is most of the overhead
-    of a small network's step) and rebuilt when the parameter set or the state tensors change
-    (``load_state_dict`` replaces them)."""
-    hit = _STATE_CACHE.get(opt)
-    if (hit is not None and len(hit[0]) == len(params)
-            and all(a is b for a, b in zip(hit[0], params))):
-        st = opt.state.get(params[0])
-        if st is not None and st.get("exp_avg") is hit[1][0]:
-            return hit[1], hit[2], hit[3]
-    for p in params:
-        st = opt.state[p]
-        if not st:
-            st["step"] = torch.zeros((), dtype=torch.float32)
-            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-    states = [opt.state[p] for p in params]
-    lists = ([st["exp_avg"] for st in states], [st["exp_avg_sq"] for st in states],
-             [st["step"] for st in states])
-    _STATE_CACHE[opt] = (list(params), *lists)
-    return lists
 
 
 @contextmanager

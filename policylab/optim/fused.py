@@ -21,6 +21,7 @@ tensor of statistics returned detached.
 from __future__ import annotations
 
 import warnings
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -39,14 +40,33 @@ def _adam_group(opt: torch.optim.Optimizer) -> dict[str, Any]:
     return g
 
 
-def _init_state(opt: torch.optim.Adam, params: list[nn.Parameter]) -> None:
-    """Create Adam's state tensors as torch.optim.Adam itself would on its first step."""
+_STATE_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
+    weakref.WeakKeyDictionary())
+
+
+def adam_state_lists(opt: torch.optim.Adam, params: list[Tensor]
+                     ) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
+    """Adam's (exp_avg, exp_avg_sq, step) lists for ``params``, created as ``torch.optim.Adam``
+    creates them where missing. Cached per optimizer (building them is most of the overhead of
+    a small network's step); rebuilt when the parameter set or the state tensors change
+    (``load_state_dict`` replaces them)."""
+    hit = _STATE_CACHE.get(opt)
+    if (hit is not None and len(hit[0]) == len(params)
+            and all(a is b for a, b in zip(hit[0], params))):
+        st = opt.state.get(params[0])
+        if st is not None and st.get("exp_avg") is hit[1][0]:
+            return hit[1], hit[2], hit[3]
     for p in params:
         st = opt.state[p]
         if not st:
-            st["step"] = torch.tensor(0.0)
+            st["step"] = torch.zeros((), dtype=torch.float32)
             st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
             st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    states = [opt.state[p] for p in params]
+    lists = ([st["exp_avg"] for st in states], [st["exp_avg_sq"] for st in states],
+             [st["step"] for st in states])
+    _STATE_CACHE[opt] = (list(params), *lists)
+    return lists
 
 
 def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimizer,
@@ -108,19 +128,12 @@ def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimiz
     state: dict[str, Any] = {"fallback": None}
 
     def lists() -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
-        """θ, m, v and the step counters; cached, rebuilt when ``load_state_dict`` replaced
-        the optimizer's state tensors or a parameter moved (building them costs ~50 µs a
-        step on small nets)."""
-        hit = state.get("lists")
-        if (hit is not None and opt.state.get(params[0], {}).get("exp_avg") is hit[1][0]
-                and hit[0][0].data_ptr() == params[0].data_ptr()):
-            return hit
-        _init_state(opt, params)
-        states = [opt.state[p] for p in params]
-        hit = ([p.detach() for p in params], [st["exp_avg"] for st in states],
-               [st["exp_avg_sq"] for st in states], [st["step"] for st in states])
-        state["lists"] = hit
-        return hit
+        """θ, m, v and the step counters (building them costs ~50 µs a step on small nets:
+        θ is cached until a parameter moves, the Adam lists by :func:`adam_state_lists`)."""
+        theta = state.get("theta")
+        if theta is None or theta[0].data_ptr() != params[0].data_ptr():
+            theta = state["theta"] = [p.detach() for p in params]
+        return (theta, *adam_state_lists(opt, params))
 
     def step(*tensors: Tensor) -> Tensor:
         if state["fallback"] is not None:
