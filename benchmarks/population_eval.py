@@ -5,7 +5,7 @@ size P and population centre this times, on the same P candidates θ = θ_c + σ
 :class:`~policylab.blackbox.population.DeterministicPolicy`:
 
 - ``batched``  :func:`~policylab.blackbox.population.evaluate_population`: one vector env of P
-               copies, one ``baddbmm`` forward per step for all members, loop until every
+               copies, one batched forward per step for all members, loop until every
                copy's episode has ended;
 - ``loop``     :func:`~policylab.blackbox.population.evaluate_members`: member after member,
                a 1-copy env and an unbatched forward per step (the way a naive ES evaluates).
@@ -15,6 +15,10 @@ unequal CartPole episodes — the batched loop runs until its longest member end
 steps of all P copies), the worst case for batching); ``trained`` is the mean of a short CEM
 run on the task (σ = 0.1: what a population looks like once learning works; on CartPole most
 members then play the full 500 steps).
+
+``bound`` is P · mean len / max len: the batched loop takes at least ``max len`` sequential
+steps, each at least one copy's step and forward — what one step of the plain loop costs — so
+its ratio cannot exceed this by much however cheap the late, nearly empty steps get.
 
 A candidate-step is one step of one member's episode (Σ episode lengths; the batched run's
 extra steps of copies that already finished are not counted — they are its overhead). The loop
@@ -117,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"policy: MLP {hidden} tanh; one episode per member; torch threads {args.threads}")
     print(f"{'env':12s} {'centre':8s} {'P':>5s} {'mean len':>8s} {'max len':>7s} "
           f"{'batched steps/s':>16s} "
-          f"{'loop steps/s':>13s} {'ratio':>7s}")
+          f"{'loop steps/s':>13s} {'ratio':>7s} {'bound':>7s}")
     for env_id in args.envs:
         for kind in args.centers:
             policy, theta_c = centre(env_id, kind, hidden, args.train_steps)
@@ -125,7 +129,8 @@ def main(argv: list[str] | None = None) -> None:
             for P in args.sizes:
                 r = bench(env_id, P, policy, theta_c, sigma, args.repeats, args.loop_members)
                 print(f"{env_id:12s} {kind:8s} {P:5d} {r['mean_len']:8.1f} {r['max_len']:7d} "
-                      f"{r['batched']:16,.0f} {r['loop']:13,.0f} {r['ratio']:6.1f}×",
+                      f"{r['batched']:16,.0f} {r['loop']:13,.0f} {r['ratio']:6.1f}× "
+                      f"{P * r['mean_len'] / r['max_len']:6.1f}×",
                       flush=True)
 
 

@@ -37,7 +37,9 @@ FORMAT = 1
 # ---------------------------------------------------------------------------- encoders
 def encode_tensors(tensors: Mapping[str, torch.Tensor]) -> bytes:
     """Safetensors bytes of a flat name → tensor mapping (contiguous CPU copies)."""
-    return st_save({k: v.detach().cpu().contiguous() for k, v in tensors.items()})
+    # clones: parameters may be views of one flat buffer, which safetensors refuses to save
+    return st_save({k: v.detach().cpu().clone(memory_format=torch.contiguous_format)
+                    for k, v in tensors.items()})
 
 
 def encode_arrays(arrays: Mapping[str, np.ndarray]) -> bytes:

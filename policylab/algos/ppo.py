@@ -127,7 +127,7 @@ def value_loss(value: torch.Tensor, v_target: torch.Tensor, value_old: torch.Ten
 
 def ppo_loss(policy: ActorCritic, obs: torch.Tensor, act: torch.Tensor, logp_old: torch.Tensor,
              adv: torch.Tensor, v_target: torch.Tensor, value_old: torch.Tensor,
-             idx: torch.Tensor, clip_eps: torch.Tensor, beta: torch.Tensor, *, loss_kind: str,
+             clip_eps: torch.Tensor, beta: torch.Tensor, idx: torch.Tensor, *, loss_kind: str,
              norm_adv: bool, clip_vloss: bool, vf_coef: float, ent_coef: float,
              ) -> tuple[torch.Tensor, torch.Tensor]:
     """The minibatch ``idx`` of the flat rollout → (loss, stats).
@@ -161,20 +161,44 @@ STATS = ("pg_loss", "v_loss", "entropy", "approx_kl", "clip_frac")
 
 
 # ----------------------------------------------------------------------------- update
+STEPS_PER_CALL = 5
+"""With ``compile=True`` (and no ``target_kl``) up to this many minibatch steps run as one
+compiled call: ~20% faster steps on small networks, a larger graph to compile once."""
+
+
+def steps_per_call(cfg: Config) -> int:
+    """Minibatch steps per compiled call: the largest divisor of the iteration's step count
+    up to :data:`STEPS_PER_CALL` (1 eager, or with the target-KL early stop, which is checked
+    after every step)."""
+    if not cfg.compile or cfg.target_kl is not None:
+        return 1
+    n = cfg.update_epochs * cfg.num_minibatches
+    return max(k for k in range(1, STEPS_PER_CALL + 1) if n % k == 0)
+
+
 def update(cfg: Config, step, buf: RolloutBuffer, clip_eps: float, beta: float
            ) -> dict[str, float]:
     """``update_epochs`` passes of minibatch steps on one rollout; returns iteration metrics.
 
-    ``step`` is the train step from :func:`policylab.optim.fused.make_train_step`.
+    ``step`` is the train step from :func:`policylab.optim.fused.make_train_step`, taking
+    ``K = steps_per_call(cfg)`` minibatches per call (their indices stacked).
     """
     b = buf.flat()
     batch_size = b.obs.shape[0] // cfg.num_minibatches
     clip_t, beta_t = torch.tensor(clip_eps), torch.tensor(beta)
+    args = (b.obs, b.act, b.logp, b.adv, b.v_target, b.value, clip_t, beta_t)
+    K = steps_per_call(cfg)
+    if K > 1:
+        # the same permutations, drawn in the same order, as step-by-step epochs
+        idx = torch.stack([i for _ in range(cfg.update_epochs)
+                           for i in buf.minibatches(batch_size)])
+        stats = torch.cat([step(*args, chunk) for chunk in idx.split(K)])
+        return dict(zip(STATS, stats.mean(0).tolist()))
     total = torch.zeros(len(STATS))
     n = 0
     for _epoch in range(cfg.update_epochs):
         for idx in buf.minibatches(batch_size):
-            stats = step(b.obs, b.act, b.logp, b.adv, b.v_target, b.value, idx, clip_t, beta_t)
+            stats = step(*args, idx)
             total += stats
             n += 1
             if cfg.target_kl is not None and float(stats[3]) > cfg.target_kl:
@@ -197,7 +221,8 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     run.track(policy=policy, optimizer=opt)
     loss_fn = partial(ppo_loss, loss_kind=cfg.loss, norm_adv=cfg.norm_adv,
                       clip_vloss=cfg.clip_vloss, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef)
-    step = make_train_step(policy, loss_fn, opt, cfg.max_grad_norm, compile=cfg.compile)
+    step = make_train_step(policy, loss_fn, opt, cfg.max_grad_norm, compile=cfg.compile,
+                           steps_per_call=steps_per_call(cfg))
     run.extra.setdefault("kl_beta", cfg.kl_beta)
     buf = RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
                                    run.action_space)

@@ -4,14 +4,17 @@ A black-box method proposes P parameter vectors θ_1 … θ_P and needs each one
 than P sequential rollouts, one vector env of ``P·k`` copies runs them all at once: copy
 ``i`` acts with member ``m = i // k`` (its ``k = episodes_per_member`` copies are contiguous), and
 each step makes **one** batched forward for every copy. For an MLP the weights of every layer are
-stacked into ``(P, in, out)`` and applied with ``torch.baddbmm``:
+stacked into ``(P, in, out)`` and applied as one batched matrix product (NumPy's ``matmul`` for
+ReLU / tanh networks, else ``torch.baddbmm``):
 
     h_ℓ+1[m] = act( h_ℓ[m] @ W_ℓ[m]ᵀ + b_ℓ[m] )         h_ℓ: (P, k, width_ℓ)
 
 (any other module goes through ``torch.func.vmap`` over ``functional_call``). Each copy plays one
-episode; a copy whose episode ended keeps stepping (the vector env autoresets it) but is masked
-out and no longer counted, and the loop stops once every copy has finished. The step count
-returned is the number of real episode steps, Σ episode lengths — what the run reports.
+episode; a copy whose episode ended is masked out and no longer counted, and the loop stops once
+every copy has finished. Once at most half of the members still play, the rest are dropped from
+the weight stacks and, where the env can split (``VecEnv.subset``), from the env too, so late
+steps cost what the few long episodes need. The step count returned is the number of real
+episode steps, Σ episode lengths — what the run reports.
 
 :class:`DeterministicPolicy` is the policy these methods search over: an MLP whose output is the
 action (Box: clamped to [−1, 1], the vector env rescales) or action logits (Discrete: argmax).
@@ -30,6 +33,7 @@ from torch import Tensor, nn
 from policylab.blackbox.params import ParamView
 from policylab.envs import VecEnv, make_vec
 from policylab.errors import EnvError
+from policylab.nn import fastmlp
 from policylab.nn.mlp import mlp
 
 if TYPE_CHECKING:
@@ -44,6 +48,7 @@ __all__ = [
     "evaluate_population",
     "fitness_stats",
     "make_population_env",
+    "numpy_stacked_mlp",
     "run_search",
     "stacked_mlp",
 ]
@@ -61,6 +66,25 @@ def stacked_mlp(layers: Sequence[Any], h: Tensor) -> Tensor:
             h = torch.baddbmm(b, h, Wt)  # h[m] @ W[m]ᵀ + b[m] for every member m
         else:
             h = layer(h)
+    return h
+
+
+def numpy_stacked_mlp(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
+                      h: np.ndarray) -> np.ndarray:
+    """The same forward in NumPy: ``layers`` holds ``(Wt (P, in, out), b (P, 1, out),
+    activation code)`` float32 triples (code 1 ReLU, 2 tanh, 0 none; see
+    :mod:`policylab.nn.fastmlp`). ~2× cheaper than the torch kernels at any population size
+    (a step's forward is a few µs of work behind each call's dispatch).
+
+    Shapes: h ``(P, k, in)`` float32 → ``(P, k, out)``.
+    """
+    for Wt, b, code in layers:
+        h = np.matmul(h, Wt)  # member m's rows times member m's weights
+        h += b
+        if code == 1:
+            np.maximum(h, 0.0, out=h)
+        elif code == 2:
+            np.tanh(h, out=h)
     return h
 
 
@@ -101,20 +125,40 @@ class DeterministicPolicy(nn.Module):
         self.net = mlp(self.obs_dim, tuple(int(h) for h in hidden), out_dim, activation,
                        out_gain=out_gain)
 
+    def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray, int]] | None:
+        """This member's ``(Wt (1, in, out), b (1, 1, out), code)`` float32 copies for
+        :func:`numpy_stacked_mlp`, or None for activations it does not cover."""
+        views = fastmlp._numpy_layers(self.net)
+        if views is None:
+            return None
+        return [(np.ascontiguousarray(w_t)[None], b.reshape(1, 1, -1), code)
+                for w_t, b, code in views]
+
     def output_to_action(self, out: Tensor) -> Tensor:
         """Network output ``(*, out_dim)`` → actions: argmax (Discrete) or clamp to [−1, 1]."""
         if self.discrete:
             return out.argmax(-1) + self.action_start
         return out.clamp(-1.0, 1.0)
 
+    def output_to_action_numpy(self, out: np.ndarray) -> np.ndarray:
+        """:meth:`output_to_action` for NumPy outputs."""
+        if self.discrete:
+            return out.argmax(-1) + self.action_start
+        return np.clip(out, -1.0, 1.0)
+
     def act(self, obs: Tensor, deterministic: bool = True) -> Tensor:
         """Actions for obs ``(B, *obs_shape)``; the policy is deterministic either way."""
+        # the population's kernel with one member: bit-identical to a member of a population
+        # (a plain matmul may round differently, which chaotic tasks amplify)
+        layers = self.numpy_layers() if obs.device.type == "cpu" else None
+        if layers is not None:
+            x = obs.detach().reshape(1, obs.shape[0], self.obs_dim).numpy().astype(
+                np.float32, copy=False)
+            return torch.from_numpy(self.output_to_action_numpy(numpy_stacked_mlp(layers, x)[0]))
         with torch.no_grad():
-            # the batched kernel with one member: bit-identical to a member of a population
-            # (nn.Linear's addmm may round differently, which chaotic tasks amplify)
-            layers = [(l.weight.T.contiguous().unsqueeze(0), l.bias.view(1, 1, -1))
-                      if isinstance(l, nn.Linear) else l for l in self.net]
-            h = stacked_mlp(layers, obs.reshape(1, obs.shape[0], self.obs_dim))
+            tl = [(l.weight.T.contiguous().unsqueeze(0), l.bias.view(1, 1, -1))
+                  if isinstance(l, nn.Linear) else l for l in self.net]
+            h = stacked_mlp(tl, obs.reshape(1, obs.shape[0], self.obs_dim))
             return self.output_to_action(h[0])
 
     def forward(self, obs: Tensor) -> Tensor:
@@ -124,35 +168,48 @@ class DeterministicPolicy(nn.Module):
 class PopulationPolicy:
     """P members of one architecture with stacked parameters: one batched forward for all.
 
-    ``act(obs)`` takes the observations of all ``P·k`` copies (member ``m`` owns rows
-    ``m·k … m·k + k − 1``) and returns their actions. A :class:`DeterministicPolicy` runs
-    layer by layer with ``baddbmm`` over ``(P, in, out)`` weight stacks; any other module whose
-    ``forward(obs)`` returns actions (e.g. ``ActorCritic``) is vmapped over its parameters.
+    ``act(obs)`` takes the observations of the ``k`` copies of every member it holds (all P at
+    first; member ``m``'s copies are contiguous rows, in member order) and returns their
+    actions as a NumPy array. A :class:`DeterministicPolicy` runs layer by layer on
+    ``(P, in, out)`` weight stacks — in NumPy (:func:`numpy_stacked_mlp`) for ReLU / tanh
+    networks, else with ``torch.baddbmm``; any other module whose ``forward(obs)`` returns
+    actions (e.g. ``ActorCritic``) is vmapped over its parameters.
 
-    ``act(obs, members)`` computes actions only for the members still playing (``members``
-    ``(P,)`` bool); the others get a placeholder action (0). When at most half of the members
-    in the current weight stacks are still playing, the stacks are re-gathered down to them, so
-    the forward's cost follows the live population (an MLP forward of many one-row matrices is
-    bound by reading the weights) rather than the episode of the longest-lived member.
+    ``keep(idx)`` drops every member but ``idx`` (positions among the held ones), so a forward
+    costs what the live population needs (an MLP forward of many one-row matrices is bound by
+    reading the weights), not what the longest-lived member's episode needs.
     """
 
     def __init__(self, policy: nn.Module, thetas: np.ndarray | Tensor) -> None:
         self.policy = policy
         self.view = ParamView(policy)
         self.P = len(thetas)
+        self.members = np.arange(self.P)  # members held, ascending
         stacked = self.view.unflatten(thetas)
-        self._rows = torch.arange(self.P)  # members held in the weight stacks, ascending
+        self._np_layers: list[tuple[np.ndarray, np.ndarray, int]] | None = None
         self._layers: list[Any] | None = None
+        self._stacked: dict[str, Tensor] | None = None
         if isinstance(policy, DeterministicPolicy):
-            self._layers = []
+            own = policy.numpy_layers()
+            self._np_layers = [] if own is not None else None
+            self._layers = [] if own is None else None
+            i_np = 0
             for i, layer in enumerate(policy.net):
-                if isinstance(layer, nn.Linear):
-                    W = stacked[f"net.{i}.weight"]  # (P, out, in)
-                    b = stacked[f"net.{i}.bias"]  # (P, out)
-                    # (P, in, out) contiguous and (P, 1, out): y = b + x @ Wᵀ per member
+                if not isinstance(layer, nn.Linear):
+                    if self._layers is not None:
+                        self._layers.append(layer)  # elementwise activation, shared by all
+                    continue
+                W = stacked[f"net.{i}.weight"]  # (P, out, in)
+                b = stacked[f"net.{i}.bias"]  # (P, out)
+                if self._np_layers is not None:
+                    assert own is not None
+                    Wt = np.ascontiguousarray(W.transpose(1, 2).numpy(), dtype=np.float32)
+                    self._np_layers.append((Wt, b.numpy().astype(np.float32)[:, None, :],
+                                            own[i_np][2]))
+                    i_np += 1
+                else:  # (P, in, out) contiguous and (P, 1, out): y = b + x @ Wᵀ per member
+                    assert self._layers is not None
                     self._layers.append((W.transpose(1, 2).contiguous(), b.unsqueeze(1)))
-                else:
-                    self._layers.append(layer)  # elementwise activation, shared by all
         else:
             from torch.func import functional_call, vmap
 
@@ -164,37 +221,42 @@ class PopulationPolicy:
             self._stacked = stacked
             self._vmapped = vmap(one)
 
-    def _compact(self, members: np.ndarray) -> None:
-        """Keep only ``members`` (``(P,)`` bool) in the weight stacks."""
-        keep = torch.from_numpy(np.flatnonzero(members[self._rows.numpy()]))
-        self._rows = self._rows[keep]
-        assert self._layers is not None
-        self._layers = [(l[0][keep], l[1][keep]) if isinstance(l, tuple) else l
-                        for l in self._layers]
+    def keep(self, idx: np.ndarray) -> None:
+        """Hold only the members at positions ``idx`` (ascending) of :attr:`members`."""
+        idx = np.asarray(idx, dtype=np.int64)
+        self.members = self.members[idx]
+        if self._np_layers is not None:
+            self._np_layers = [(Wt[idx], b[idx], code) for Wt, b, code in self._np_layers]
+            return
+        t = torch.from_numpy(idx)
+        if self._layers is not None:
+            self._layers = [(l[0][t], l[1][t]) if isinstance(l, tuple) else l
+                            for l in self._layers]
+        else:
+            assert self._stacked is not None
+            self._stacked = {k: v[t] for k, v in self._stacked.items()}
 
-    def act(self, obs: Tensor, members: np.ndarray | None = None) -> Tensor:
-        """Actions for obs ``(P·k, *obs_shape)`` → ``(P·k,)`` long or ``(P·k, act_dim)``;
-        with ``members`` ``(P,)`` bool only those members' copies get real actions."""
-        N = obs.shape[0]
-        k = N // self.P
-        with torch.no_grad():
-            if self._layers is None:
-                out = self._vmapped(self._stacked, obs.reshape(self.P, k, *obs.shape[1:]))
-                return out.reshape(N, *out.shape[2:])  # (P, k, *act) → (N, *act)
-            policy = self.policy
+    def act(self, obs: np.ndarray | Tensor) -> np.ndarray:
+        """Actions for obs ``(R·k, *obs_shape)`` of the R held members' copies →
+        ``(R·k,)`` ints or ``(R·k, act_dim)`` floats."""
+        N, R = obs.shape[0], len(self.members)
+        k = N // R
+        policy = self.policy
+        if self._np_layers is not None:
             assert isinstance(policy, DeterministicPolicy)
-            if members is not None and 2 * int(members.sum()) <= len(self._rows):
-                self._compact(members)
-            h = obs.reshape(self.P, k, policy.obs_dim)  # (P, k, obs_dim)
-            partial = len(self._rows) < self.P
-            if partial:
-                h = h[self._rows]  # (R, k, obs_dim), R members still held
-            act = policy.output_to_action(stacked_mlp(self._layers, h))  # (R, k) or (R, k, act_dim)
-            if partial:
-                full = act.new_full((self.P, *act.shape[1:]), policy.action_start)
-                full[self._rows] = act
-                act = full
-            return act.reshape(N, *act.shape[2:])
+            x = np.asarray(obs, dtype=np.float32).reshape(R, k, policy.obs_dim)
+            out = numpy_stacked_mlp(self._np_layers, x)  # (R, k, out_dim)
+            a = policy.output_to_action_numpy(out)
+            return a.reshape(N) if policy.discrete else a.reshape(N, -1)
+        x_t = torch.as_tensor(obs, dtype=torch.float32)
+        with torch.no_grad():
+            if self._layers is not None:
+                assert isinstance(policy, DeterministicPolicy)
+                h = stacked_mlp(self._layers, x_t.reshape(R, k, policy.obs_dim))
+                act = policy.output_to_action(h)  # (R, k) or (R, k, act_dim)
+            else:
+                act = self._vmapped(self._stacked, x_t.reshape(R, k, *x_t.shape[1:]))
+            return act.reshape(N, *act.shape[2:]).numpy()
 
 
 class PopulationResult(NamedTuple):
@@ -207,8 +269,8 @@ class PopulationResult(NamedTuple):
 
 
 SUBSET_MIN_COPIES = 8
-"""``evaluate_population`` splits off the running copies (when at most half still run) only
-from envs of at least this many copies; below it a split costs more than it saves."""
+"""``evaluate_population`` splits off the members still playing (when at most half still
+play) only from envs of at least this many copies; below it a split costs more than it saves."""
 
 
 def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Tensor,
@@ -237,28 +299,32 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
     ep_ret = np.zeros(N)  # (N,) float64
     ep_len = np.zeros(N, dtype=np.int64)  # (N,)
     env: VecEnv = venv
-    rows: slice | np.ndarray = slice(None)  # the copies `env` holds (all N at first)
-    full = None  # (N, *obs_shape) what the policy sees once `env` holds a subset
+    rows = np.arange(N)  # the copies `env` steps
+    pos: np.ndarray | None = None  # where the held members' copies sit in `rows` (None: all)
+    act = np.empty(0)
     while active.any():
-        members = active.reshape(P, k).any(axis=1)  # (P,) members with a copy still playing
-        live = active[rows]  # (len(env),)
-        if 2 * int(live.sum()) <= len(live) and len(live) >= SUBSET_MIN_COPIES:
-            # most copies have finished: go on stepping only the running ones (same
-            # episodes, generators shared) instead of stepping and resetting finished ones
+        held = active[rows] if pos is None else active[rows[pos]]
+        live = held.reshape(-1, k).any(axis=1)  # (R,) held members with a copy still playing
+        if 2 * int(live.sum()) <= len(live) and len(held) >= SUBSET_MIN_COPIES:
+            # most members have finished: act for the others only, and go on stepping only
+            # their copies (same episodes, generators shared) where the env can split
             keep = np.flatnonzero(live)
-            sub = env.subset(keep)
+            copies = (keep[:, None] * k + np.arange(k)).ravel()  # positions among the held
+            pop.keep(keep)
+            sub = env.subset(copies) if pos is None else None
             if sub is not None:
-                rows = keep if isinstance(rows, slice) else rows[keep]
-                env, obs, live = sub, obs[keep], live[keep]
-                if full is None:
-                    full = np.zeros((N, *obs.shape[1:]), dtype=np.float32)
-        if full is not None:
-            full[rows] = obs
-        act = pop.act(torch.as_tensor(obs if full is None else full, dtype=torch.float32),
-                      members).numpy()[rows]
+                env, obs, rows = sub, obs[copies], rows[copies]
+            else:
+                pos = copies if pos is None else pos[copies]
+        if pos is None:
+            act = pop.act(obs)
+        else:  # finished copies repeat their last (valid) action; their steps do not count
+            act = act.copy()
+            act[pos] = pop.act(obs[pos])
         tr = env.step(act)
-        ep_ret[rows] += np.where(live, tr.rew, 0.0)
-        ep_len[rows] += live
+        live_c = active[rows]
+        ep_ret[rows] += np.where(live_c, tr.rew, 0.0)
+        ep_len[rows] += live_c
         done = tr.terminated | tr.truncated
         if max_episode_steps is not None:
             done = done | (ep_len[rows] >= max_episode_steps)

@@ -105,8 +105,7 @@ class NativeVectorEnv(gym.vector.VectorEnv):
     def _alloc(self, n: int) -> None:
         """Size every per-copy array for ``n`` copies (subclasses add their own)."""
         self.num_envs = n
-        self.observation_space = batch_space(self.single_observation_space, n)
-        self.action_space = batch_space(self.single_action_space, n)
+        self._batched_spaces: dict[str, gym.Space] = {}  # built on first use (see below)
         self.state = np.zeros((len(self.state_names), n))  # (S, N)
         self.steps = np.zeros(n, dtype=np.int64)  # steps into the current episode
         # read-only constants returned by steps that never terminate / have a constant reward
@@ -114,6 +113,29 @@ class NativeVectorEnv(gym.vector.VectorEnv):
         self._never.flags.writeable = False
         self._minus_one = np.full(n, -1.0)
         self._minus_one.flags.writeable = False
+
+    # Gymnasium's batched spaces, built when first read: batch_space deep-copies the space's
+    # generator (~0.25 ms), which population evaluation would pay on every subset()
+    @property
+    def observation_space(self) -> gym.Space:  # type: ignore[override]
+        if "obs" not in self._batched_spaces:
+            self._batched_spaces["obs"] = batch_space(self.single_observation_space,
+                                                      self.num_envs)
+        return self._batched_spaces["obs"]
+
+    @observation_space.setter
+    def observation_space(self, space: gym.Space) -> None:
+        self._batched_spaces["obs"] = space
+
+    @property
+    def action_space(self) -> gym.Space:  # type: ignore[override]
+        if "act" not in self._batched_spaces:
+            self._batched_spaces["act"] = batch_space(self.single_action_space, self.num_envs)
+        return self._batched_spaces["act"]
+
+    @action_space.setter
+    def action_space(self, space: gym.Space) -> None:
+        self._batched_spaces["act"] = space
 
     def subset(self, idx: np.ndarray) -> NativeVectorEnv:
         """A new env of the copies ``idx`` in their current state, sharing their generators.

@@ -23,7 +23,7 @@ from __future__ import annotations
 import warnings
 import weakref
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -69,18 +69,106 @@ def adam_state_lists(opt: torch.optim.Adam, params: list[Tensor]
     return lists
 
 
+class FlatState(NamedTuple):
+    """θ, Adam's m and v as three flat vectors whose slices *are* the parameters and the
+    optimizer's ``exp_avg`` / ``exp_avg_sq`` tensors, and Adam's step counters."""
+
+    theta: Tensor
+    m: Tensor
+    v: Tensor
+    steps: list[Tensor]
+
+
+_FLAT_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
+    weakref.WeakKeyDictionary())
+
+
+def _is_flat(buf: Tensor | None, tensors: list[Tensor]) -> bool:
+    """True where every tensor is the next slice of ``buf``, in order."""
+    if buf is None:
+        return False
+    ptr, size = buf.data_ptr(), buf.element_size()
+    for x in tensors:
+        if x.data_ptr() != ptr or not x.is_contiguous():
+            return False
+        ptr += x.numel() * size
+    return True
+
+
+def _flatten_into(tensors: list[Tensor]) -> Tensor:
+    """A new flat vector holding ``tensors``' values; returns it and leaves them untouched."""
+    return torch.cat([x.detach().reshape(-1) for x in tensors])
+
+
+def flat_adam_state(opt: torch.optim.Adam, params: list[Tensor]) -> FlatState:
+    """``params`` and their Adam moments moved into three flat vectors (done once; cached).
+
+    Afterwards each parameter's ``.data`` and each ``exp_avg`` / ``exp_avg_sq`` is a view of
+    its flat vector, so one fused kernel updates them all and a compiled step takes 3 tensor
+    arguments instead of 3 per parameter (Dynamo checks a guard per argument on every call;
+    on PPO's 64-64 actor-critic that was ~15% of a compiled step). Everything that holds the
+    parameters or the optimizer sees the same values as before. Whatever re-points a tensor
+    elsewhere (``opt.load_state_dict``, ``module.to()``) is noticed on the next call and moved
+    back into a fresh flat vector; in-place updates (``load_state_dict`` of the module,
+    ``opt.step()``) keep the layout.
+    """
+    hit = _FLAT_CACHE.get(opt)
+    states = [opt.state.get(p) for p in params]
+    if (hit is not None and len(hit[0]) == len(params)
+            and all(a is b for a, b in zip(hit[0], params))):
+        flat: FlatState = hit[1]
+        if (_is_flat(flat.theta, params)
+                and all(st is not None and "exp_avg" in st for st in states)):
+            m_list = [st["exp_avg"] for st in states]
+            v_list = [st["exp_avg_sq"] for st in states]
+            if _is_flat(flat.m, m_list) and _is_flat(flat.v, v_list):
+                return flat
+    for p, st in zip(params, states):
+        if not st:
+            st = opt.state[p]
+            st["step"] = torch.zeros((), dtype=torch.float32)
+            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
+            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
+    states = [opt.state[p] for p in params]
+    theta = _flatten_into(params)
+    m = _flatten_into([st["exp_avg"] for st in states])
+    v = _flatten_into([st["exp_avg_sq"] for st in states])
+    off = 0
+    with torch.no_grad():
+        for p, st in zip(params, states):
+            n = p.numel()
+            p.data = theta[off:off + n].view_as(p)
+            st["exp_avg"] = m[off:off + n].view_as(p)
+            st["exp_avg_sq"] = v[off:off + n].view_as(p)
+            off += n
+    flat = FlatState(theta, m, v, [st["step"] for st in states])
+    _FLAT_CACHE[opt] = (list(params), flat)
+    return flat
+
+
 def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimizer,
                     max_grad_norm: float | None, *, compile: bool = False,
-                    functional: bool | None = None) -> Callable[..., Tensor]:
+                    functional: bool | None = None,
+                    steps_per_call: int = 1) -> Callable[..., Tensor]:
     """``step(*tensors) -> aux``: one clipped Adam step on ``loss_fn(module, *tensors)``.
 
     ``compile=True`` compiles the functional step (falling back to eager, with a warning, where
     ``torch.compile`` cannot run); ``functional=True`` without compile runs the same functional
-    step uncompiled (used to test it against ``torch.optim.Adam``).
+    step uncompiled (used to test it against ``torch.optim.Adam``). The functional step keeps
+    the parameters and Adam's moments in flat vectors (:func:`flat_adam_state`).
+
+    ``steps_per_call = K > 1`` makes each call K consecutive steps: the last tensor argument
+    is stacked ``(K, …)``, step ``j`` gets its row ``j`` (e.g. its minibatch's indices), and
+    ``aux`` comes back stacked ``(K, …)``. Compiled, the K steps are one graph, so the call's
+    fixed cost (guards, wrappers; ~0.1 ms) is paid once instead of K times, at the price of a
+    K times larger graph to compile.
     """
     functional = compile if functional is None else functional
     group = _adam_group(opt)
     params = [p for p in module.parameters() if p.requires_grad]
+    K = int(steps_per_call)
+    if K < 1:
+        raise ValueError(f"steps_per_call must be >= 1, got {steps_per_call}")
 
     if not functional:
         def eager_step(*tensors: Tensor) -> Tensor:
@@ -92,34 +180,52 @@ def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimiz
             opt.step()
             return aux.detach()
 
-        return eager_step
+        if K == 1:
+            return eager_step
+
+        def eager_steps(*tensors: Tensor) -> Tensor:
+            *shared, per_step = tensors
+            return torch.stack([eager_step(*shared, row) for row in per_step])
+
+        return eager_steps
 
     names = [n for n, p in module.named_parameters() if p.requires_grad]
+    shapes = [p.shape for p in params]
+    sizes = [p.numel() for p in params]
     beta1, beta2 = group["betas"]
     eps = group["eps"]
 
-    def loss_of(flat: tuple[Tensor, ...], *tensors: Tensor) -> tuple[Tensor, Tensor]:
-        with nn.utils.stateless._reparametrize_module(module, dict(zip(names, flat))):
+    def loss_of(theta: Tensor, *tensors: Tensor) -> tuple[Tensor, Tensor]:
+        views = [x.view(s) for x, s in zip(torch.split(theta, sizes), shapes)]
+        with nn.utils.stateless._reparametrize_module(module, dict(zip(names, views))):
             return loss_fn(module, *tensors)
 
     grad_fn = torch.func.grad(loss_of, has_aux=True)
 
-    def functional_step(theta: list[Tensor], m: list[Tensor], v: list[Tensor], t: Tensor,
-                        lr: Tensor, *tensors: Tensor) -> Tensor:
-        grads, aux = grad_fn(tuple(theta), *tensors)
+    def adam_update(theta: Tensor, m: Tensor, v: Tensor, t: Tensor, lr: Tensor,
+                    g: Tensor) -> None:
         if max_grad_norm is not None:
-            norm = torch.linalg.vector_norm(torch.stack(
-                [torch.linalg.vector_norm(g) for g in grads]))
-            coef = torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0)
-            grads = [g * coef for g in grads]
+            g = g * torch.clamp(max_grad_norm / (torch.linalg.vector_norm(g) + 1e-6), max=1.0)
         t.add_(1.0)
         bc1 = 1.0 - beta1 ** t
         bc2_sqrt = torch.sqrt(1.0 - beta2 ** t)
-        for p, g, mi, vi in zip(theta, grads, m, v):
-            mi.mul_(beta1).add_(g, alpha=1.0 - beta1)
-            vi.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
-            p.sub_(lr / bc1 * mi / (vi.sqrt() / bc2_sqrt + eps))
-        return aux
+        m.mul_(beta1).add_(g, alpha=1.0 - beta1)
+        v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
+        theta.sub_(lr / bc1 * m / (v.sqrt() / bc2_sqrt + eps))
+
+    def functional_step(theta: Tensor, m: Tensor, v: Tensor, t: Tensor, lr: Tensor,
+                        *tensors: Tensor) -> Tensor:
+        if K == 1:
+            g, aux = grad_fn(theta, *tensors)
+            adam_update(theta, m, v, t, lr, g)
+            return aux
+        *shared, per_step = tensors
+        auxs = []
+        for j in range(K):  # unrolled by Dynamo into one graph
+            g, aux = grad_fn(theta, *shared, per_step[j])
+            adam_update(theta, m, v, t, lr, g)
+            auxs.append(aux)
+        return torch.stack(auxs)
 
     # cpp_wrapper: Inductor calls its kernels from generated C++ instead of Python, ~15% less
     # per-step overhead on these small graphs (measured on PPO's 64-64 actor-critic)
@@ -127,32 +233,25 @@ def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimiz
                 if compile else functional_step)
     state: dict[str, Any] = {"fallback": None}
 
-    def lists() -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
-        """θ, m, v and the step counters (building them costs ~50 µs a step on small nets:
-        θ is cached until a parameter moves, the Adam lists by :func:`adam_state_lists`)."""
-        theta = state.get("theta")
-        if theta is None or theta[0].data_ptr() != params[0].data_ptr():
-            theta = state["theta"] = [p.detach() for p in params]
-        return (theta, *adam_state_lists(opt, params))
-
     def step(*tensors: Tensor) -> Tensor:
         if state["fallback"] is not None:
             return state["fallback"](*tensors)
-        theta, m, v, steps = lists()
+        flat = flat_adam_state(opt, params)
         # Adam keeps one step counter per parameter; they move together, so advance the first
         # inside the graph and copy it to the others.
-        t = steps[0]
+        t = flat.steps[0]
         lr = torch.tensor(float(opt.param_groups[0]["lr"]))
         try:
             with torch.no_grad():
-                aux = compiled(theta, m, v, t, lr, *tensors)
+                aux = compiled(flat.theta, flat.m, flat.v, t, lr, *tensors)
         except Exception as e:  # no C++ compiler, unsupported platform, ...: stay correct
             warnings.warn(f"torch.compile failed ({type(e).__name__}: {e}); using the eager "
                           "train step", stacklevel=2)
-            state["fallback"] = make_train_step(module, loss_fn, opt, max_grad_norm)
+            state["fallback"] = make_train_step(module, loss_fn, opt, max_grad_norm,
+                                                steps_per_call=K)
             return state["fallback"](*tensors)
-        if len(steps) > 1:
-            torch._foreach_copy_(steps[1:], [t] * (len(steps) - 1))
+        if len(flat.steps) > 1:
+            torch._foreach_copy_(flat.steps[1:], [t] * (len(flat.steps) - 1))
         return aux
 
     return step

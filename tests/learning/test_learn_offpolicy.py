@@ -44,3 +44,18 @@ def test_linear_q_learning_solves_mountain_car():
     rets = agent.evaluate(n_episodes=20, seed=123)
     assert rets.max() > -200  # reaches the goal
     assert rets.mean() >= -160
+
+
+def test_compiled_dqn_round_follows_the_eager_one():
+    """compile=True (8 gradient steps per compiled call) runs the same maths as the eager
+    closed-form step: after the first round of 128 steps the Q-network agrees to rounding
+    (a few first-layer weights drift to ~1e-3, as float32 rounding does through 128 Adam
+    steps; the bulk agrees to 1e-5)."""
+    import torch
+
+    kw = dict(total_timesteps=1_100, seed=0, num_threads=1)  # one round, at step 1024
+    eager = pl.train("dqn", "CartPole-v1", compile=False, **kw).policy.state_dict()
+    comp = pl.train("dqn", "CartPole-v1", compile=True, **kw).policy.state_dict()
+    for k in eager:
+        torch.testing.assert_close(comp[k], eager[k], rtol=1e-2, atol=2e-3)
+        assert (comp[k] - eager[k]).abs().mean() < 1e-5

@@ -25,7 +25,9 @@ def cartpole() -> gym.Env:
     return gym.make("CartPole-v1")
 
 
-ENVS = {"cartpole": cartpole, "pendulum": "Pendulum-v1"}
+# a factory runs as a synchronous vector env (no subset: finished copies keep stepping); the
+# native ids can split off their running copies
+ENVS = {"cartpole": cartpole, "cartpole_native": "CartPole-v1", "pendulum": "Pendulum-v1"}
 
 
 def _policy(env, kind: str) -> torch.nn.Module:
@@ -52,30 +54,37 @@ def test_batched_equals_one_at_a_time(env_name: str, kind: str) -> None:
     batched = evaluate_population(venv, policy, thetas, k, seed=11)
     single = evaluate_members(env, policy, thetas, k, seed=11)
     np.testing.assert_array_equal(batched.episode_lengths, single.episode_lengths)
-    if kind == "mlp":  # DeterministicPolicy runs the same baddbmm kernel alone: bit-identical
+    if kind == "mlp":  # DeterministicPolicy runs the population kernel alone: bit-identical
         np.testing.assert_array_equal(batched.episode_returns, single.episode_returns)
     else:  # vmapped and plain matmuls may round differently in the last bit (Pendulum)
         np.testing.assert_allclose(batched.episode_returns, single.episode_returns, rtol=1e-5)
     np.testing.assert_allclose(batched.returns, batched.episode_returns.mean(axis=1))
     assert batched.steps == single.steps == int(batched.episode_lengths.sum())
-    if env_name == "cartpole":  # members differ, so the loop really stops at different times
+    if env_name.startswith("cartpole"):  # members differ: the loop stops at different times
         assert len(np.unique(batched.episode_lengths)) > 1
 
 
-def test_partial_forward_matches_members() -> None:
-    policy = _policy("CartPole-v1", "mlp")
+@pytest.mark.parametrize("activation", ["tanh", "elu"])  # NumPy kernels / torch baddbmm
+def test_partial_forward_matches_members(activation: str) -> None:
+    probe = make_vec("CartPole-v1", num_envs=1)
+    torch.manual_seed(0)
+    policy = DeterministicPolicy(probe.single_observation_space, probe.single_action_space,
+                                 hidden=(8, 8), activation=activation)
     view = ParamView(policy)
     thetas = view.get() + np.random.default_rng(2).standard_normal((6, view.dim))
     pop = PopulationPolicy(policy, thetas)
     obs = torch.randn(6 * 3, 4)
-    members = np.array([True, False, False, True, False, False])
-    for mask in (None, members):  # the second call compacts the stacks to members 0 and 3
-        act = pop.act(obs, mask)
-        for m in range(6):
-            if mask is not None and not mask[m]:
-                continue
+    for members in (range(6), [0, 3]):  # then keep members 0 and 3 only
+        if len(members) < 6:
+            pop.keep(np.array(members))
+        rows = torch.cat([obs[3 * m:3 * m + 3] for m in members])
+        act = pop.act(rows.numpy())
+        assert act.shape == (3 * len(members),)
+        for j, m in enumerate(members):
             view.set(thetas[m])
-            torch.testing.assert_close(act[3 * m:3 * m + 3], policy.act(obs[3 * m:3 * m + 3]))
+            np.testing.assert_array_equal(act[3 * j:3 * j + 3],
+                                          policy.act(obs[3 * m:3 * m + 3]).numpy())
+    np.testing.assert_array_equal(pop.members, [0, 3])
 
 
 def test_max_episode_steps_cuts_and_counts() -> None:

@@ -86,3 +86,54 @@ def test_functional_step_follows_a_reloaded_optimizer():
     for pa, pb in zip(a.parameters(), b.parameters()):
         torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
         assert float(opt_b.state[pb]["step"]) == 6.0
+
+
+@pytest.mark.parametrize("functional", [False, True])
+def test_steps_per_call_equals_single_steps(functional):
+    """K steps in one call (indices stacked (K, …)) are the K single steps, in order."""
+    x, y = torch.randn(32, 3), torch.randn(32, 2) * 10
+    idx = torch.stack([torch.randperm(32)[:16] for _ in range(6)])  # (6, 16)
+    a, opt_a = _setup()
+    b, opt_b = _setup()
+    single = make_train_step(a, loss_fn, opt_a, 0.5, functional=functional)
+    many = make_train_step(b, loss_fn, opt_b, 0.5, functional=functional, steps_per_call=3)
+    aux_a = torch.stack([single(x, y, i) for i in idx])
+    aux_b = torch.cat([many(x, y, chunk) for chunk in idx.split(3)])
+    assert aux_b.shape == (6, 2)
+    torch.testing.assert_close(aux_b, aux_a, rtol=1e-6, atol=1e-7)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(pb, pa, rtol=1e-6, atol=1e-7)
+        assert float(opt_b.state[pb]["step"]) == 6.0
+    with pytest.raises(ValueError, match="steps_per_call"):
+        make_train_step(a, loss_fn, opt_a, 0.5, steps_per_call=0)
+
+
+def test_functional_step_keeps_parameters_in_flat_buffers():
+    """θ, m and v become slices of three flat vectors; the module, its state_dict and a
+    safetensors checkpoint of it see the same values."""
+    from safetensors.torch import load as st_load
+
+    from policylab.checkpoint import encode_tensors
+    from policylab.optim.fused import flat_adam_state
+
+    x, y = torch.randn(32, 3), torch.randn(32, 2)
+    a, opt_a = _setup()
+    step = make_train_step(a, loss_fn, opt_a, None, functional=True)
+    step(x, y, torch.arange(32))
+    params = list(a.parameters())
+    flat = flat_adam_state(opt_a, params)
+    off = 0
+    for p in params:
+        n = p.numel()
+        assert p.data_ptr() == flat.theta[off:].data_ptr()
+        assert opt_a.state[p]["exp_avg"].data_ptr() == flat.m[off:].data_ptr()
+        assert opt_a.state[p]["exp_avg_sq"].data_ptr() == flat.v[off:].data_ptr()
+        off += n
+    assert off == flat.theta.numel()
+    # an in-place write through the module shows in the flat vector, and saving works
+    with torch.no_grad():
+        params[0].fill_(0.25)
+    assert torch.all(flat.theta[:params[0].numel()] == 0.25)
+    loaded = st_load(encode_tensors(a.state_dict()))
+    for k, v in a.state_dict().items():
+        assert torch.equal(loaded[k], v)
