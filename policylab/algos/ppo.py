@@ -79,7 +79,8 @@ class Config(BaseConfig):
     log_std_init: float = 0.0
     """Initial log-std of the Gaussian policy (Box actions)."""
     compile: bool = False
-    """torch.compile the whole train step (2-3x faster updates on small nets; ~15 s to compile)."""
+    """torch.compile the train step, 5 minibatch steps per call (~3x faster updates on small
+    nets; ~35 s to compile the first time, ~5 s from PyTorch's cache)."""
 
     def validate(self) -> None:
         super().validate()

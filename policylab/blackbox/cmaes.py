@@ -23,12 +23,22 @@ maximised; ``cma`` minimises, so it is told −fitness), with two additions:
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cma
 import numpy as np
 
+if TYPE_CHECKING:
+    import cma
+
 __all__ = ["CMAES"]
+
+
+def _cma() -> Any:
+    """The ``cma`` package, imported on first use: it pulls in SciPy's stats and matplotlib
+    (~1.8 s), which every other algorithm and the CLI would otherwise pay at start-up."""
+    import cma
+
+    return cma
 
 # (path of the object under the strategy, attribute prefix in the state dict)
 _STATE_OBJECTS = (("", ""), ("sm", "sm."), ("adapt_sigma", "adapt_sigma."),
@@ -75,6 +85,7 @@ class CMAES:
         self.es = self._new_strategy()
 
     def _new_strategy(self) -> cma.CMAEvolutionStrategy:
+        cma = _cma()
         rng = self.rng
         opts = dict(self.options)
         # samples come from our generator; seed=nan keeps cma off NumPy's global RNG
@@ -135,10 +146,12 @@ class CMAES:
         weights = np.asarray(list(self.es.sp.weights), dtype=np.float64)
         # memory layout matters for exactness: B from eigh is column-major, and a BLAS
         # product over a row-major copy sums in another order (differences of 1 ulp)
+        cma = _cma()
         return {"cma_version": cma.__version__, "attrs": attrs, "weights": weights,
                 "fortran_order": fortran}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        cma = _cma()
         if state.get("cma_version") != cma.__version__:
             warnings.warn(f"this CMA-ES state was saved with cma {state.get('cma_version')} "
                           f"but cma {cma.__version__} is installed; the restored strategy may "
