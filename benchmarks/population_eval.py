@@ -16,9 +16,10 @@ steps of all P copies), the worst case for batching); ``trained`` is the mean of
 run on the task (σ = 0.1: what a population looks like once learning works; on CartPole most
 members then play the full 500 steps).
 
-``bound`` is P · mean len / max len: the batched loop takes at least ``max len`` sequential
-steps, each at least one copy's step and forward — what one step of the plain loop costs — so
-its ratio cannot exceed this by much however cheap the late, nearly empty steps get.
+``lockstep`` is P · mean len / max len, the ratio if one batched step cost what one step of the
+plain loop costs. The batched loop takes ``max len`` sequential steps, and its late, nearly
+empty ones still cost about one member's step each, so where episode lengths are very unequal
+(fresh CartPole policies) its ratio stays near this figure however the steps are trimmed.
 
 A candidate-step is one step of one member's episode (Σ episode lengths; the batched run's
 extra steps of copies that already finished are not counted — they are its overhead). The loop
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"policy: MLP {hidden} tanh; one episode per member; torch threads {args.threads}")
     print(f"{'env':12s} {'centre':8s} {'P':>5s} {'mean len':>8s} {'max len':>7s} "
           f"{'batched steps/s':>16s} "
-          f"{'loop steps/s':>13s} {'ratio':>7s} {'bound':>7s}")
+          f"{'loop steps/s':>13s} {'ratio':>7s} {'lockstep':>8s}")
     for env_id in args.envs:
         for kind in args.centers:
             policy, theta_c = centre(env_id, kind, hidden, args.train_steps)
@@ -130,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
                 r = bench(env_id, P, policy, theta_c, sigma, args.repeats, args.loop_members)
                 print(f"{env_id:12s} {kind:8s} {P:5d} {r['mean_len']:8.1f} {r['max_len']:7d} "
                       f"{r['batched']:16,.0f} {r['loop']:13,.0f} {r['ratio']:6.1f}× "
-                      f"{P * r['mean_len'] / r['max_len']:6.1f}×",
+                      f"{P * r['mean_len'] / r['max_len']:7.1f}×",
                       flush=True)
 
 
