@@ -91,8 +91,8 @@ class Config(BaseConfig):
     log_interval: int = 1_000
     """Env steps per logged iteration (checkpoints land on these boundaries)."""
     compile: bool = False
-    """torch.compile the train step, 8 gradient steps per call (~30% faster steps; ~15 s to
-    compile once, so it pays off only for long runs)."""
+    """torch.compile the train step, 8 gradient steps per call (~30% faster steps; ~30 s to
+    compile the first time, ~5 s from PyTorch's cache: it pays off only for long runs)."""
 
     def validate(self) -> None:
         super().validate()

@@ -80,7 +80,7 @@ class Config(BaseConfig):
     """Initial log-std of the Gaussian policy (Box actions)."""
     compile: bool = False
     """torch.compile the train step, 5 minibatch steps per call (~3x faster updates on small
-    nets; ~35 s to compile the first time, ~5 s from PyTorch's cache)."""
+    nets; ~25-35 s to compile the first time, ~5 s from PyTorch's cache)."""
 
     def validate(self) -> None:
         super().validate()
