@@ -155,11 +155,13 @@ def dqn_loss_grad(q: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
     q_sa = q.gather(1, act[:, None]).squeeze(1)
     d = q_sa - y
     if kind == "huber":
-        loss = F.smooth_l1_loss(q_sa, y)
         g = d.clamp(-1.0, 1.0)
+        # Huber(d) = g·(d − g/2) with g = clip(d, −1, 1): ½d² inside, |d| − ½ outside (a few
+        # 64-element ops instead of smooth_l1_loss's ~30 µs)
+        loss = torch.dot(g, d - 0.5 * g) / d.shape[0]
     else:
-        loss = 0.5 * F.mse_loss(q_sa, y)
         g = d
+        loss = 0.5 * torch.dot(d, d) / d.shape[0]
     grad = torch.zeros_like(q).scatter_(1, act[:, None], (g / d.shape[0])[:, None])
     return grad, torch.stack([loss, q_sa.mean()])
 
