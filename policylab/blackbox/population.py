@@ -48,7 +48,6 @@ __all__ = [
     "evaluate_population",
     "fitness_stats",
     "make_population_env",
-    "numpy_stacked_mlp",
     "run_search",
     "stacked_mlp",
 ]
@@ -66,25 +65,6 @@ def stacked_mlp(layers: Sequence[Any], h: Tensor) -> Tensor:
             h = torch.baddbmm(b, h, Wt)  # h[m] @ W[m]ᵀ + b[m] for every member m
         else:
             h = layer(h)
-    return h
-
-
-def numpy_stacked_mlp(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
-                      h: np.ndarray) -> np.ndarray:
-    """The same forward in NumPy: ``layers`` holds ``(Wt (P, in, out), b (P, 1, out),
-    activation code)`` float32 triples (code 1 ReLU, 2 tanh, 0 none; see
-    :mod:`policylab.nn.fastmlp`). ~2× cheaper than the torch kernels at any population size
-    (a step's forward is a few µs of work behind each call's dispatch).
-
-    Shapes: h ``(P, k, in)`` float32 → ``(P, k, out)``.
-    """
-    for Wt, b, code in layers:
-        h = np.matmul(h, Wt)  # member m's rows times member m's weights
-        h += b
-        if code == 1:
-            np.maximum(h, 0.0, out=h)
-        elif code == 2:
-            np.tanh(h, out=h)
     return h
 
 
@@ -127,7 +107,7 @@ class DeterministicPolicy(nn.Module):
 
     def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray, int]] | None:
         """This member's ``(Wt (1, in, out), b (1, 1, out), code)`` float32 copies for
-        :func:`numpy_stacked_mlp`, or None for activations it does not cover."""
+        :func:`policylab.nn.fastmlp.numpy_layers_forward` (None for other activations)."""
         views = fastmlp._numpy_layers(self.net)
         if views is None:
             return None
@@ -154,7 +134,8 @@ class DeterministicPolicy(nn.Module):
         if layers is not None:
             x = obs.detach().reshape(1, obs.shape[0], self.obs_dim).numpy().astype(
                 np.float32, copy=False)
-            return torch.from_numpy(self.output_to_action_numpy(numpy_stacked_mlp(layers, x)[0]))
+            out = fastmlp.numpy_layers_forward(layers, x)[0]
+            return torch.from_numpy(self.output_to_action_numpy(out))
         with torch.no_grad():
             tl = [(l.weight.T.contiguous().unsqueeze(0), l.bias.view(1, 1, -1))
                   if isinstance(l, nn.Linear) else l for l in self.net]
@@ -171,9 +152,10 @@ class PopulationPolicy:
     ``act(obs)`` takes the observations of the ``k`` copies of every member it holds (all P at
     first; member ``m``'s copies are contiguous rows, in member order) and returns their
     actions as a NumPy array. A :class:`DeterministicPolicy` runs layer by layer on
-    ``(P, in, out)`` weight stacks — in NumPy (:func:`numpy_stacked_mlp`) for ReLU / tanh
-    networks, else with ``torch.baddbmm``; any other module whose ``forward(obs)`` returns
-    actions (e.g. ``ActorCritic``) is vmapped over its parameters.
+    ``(P, in, out)`` weight stacks — in NumPy (``fastmlp.numpy_layers_forward``, ~2× cheaper
+    than torch at P = 1…1000) for ReLU / tanh networks, else with ``torch.baddbmm``; any other
+    module whose ``forward(obs)`` returns actions (e.g. ``ActorCritic``) is vmapped over its
+    parameters.
 
     ``keep(idx)`` drops every member but ``idx`` (positions among the held ones), so a forward
     costs what the live population needs (an MLP forward of many one-row matrices is bound by
@@ -245,7 +227,7 @@ class PopulationPolicy:
         if self._np_layers is not None:
             assert isinstance(policy, DeterministicPolicy)
             x = np.asarray(obs, dtype=np.float32).reshape(R, k, policy.obs_dim)
-            out = numpy_stacked_mlp(self._np_layers, x)  # (R, k, out_dim)
+            out = fastmlp.numpy_layers_forward(self._np_layers, x)  # (R, k, out_dim)
             a = policy.output_to_action_numpy(out)
             return a.reshape(N) if policy.discrete else a.reshape(N, -1)
         x_t = torch.as_tensor(obs, dtype=torch.float32)

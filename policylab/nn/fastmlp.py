@@ -24,6 +24,7 @@ network with NumPy on zero-copy views of the (CPU) parameters, ~3× faster at ba
 from __future__ import annotations
 
 import weakref
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -184,8 +185,19 @@ def numpy_forward(net: nn.Sequential, x: np.ndarray) -> np.ndarray | None:
     views = _numpy_layers(net)
     if views is None:
         return None
-    h = x
-    for w_t, b, code in views:
+    return numpy_layers_forward(views, x)
+
+
+def numpy_layers_forward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
+                         h: np.ndarray) -> np.ndarray:
+    """``h ← φ(h @ Wᵀ + b)`` through ``(Wᵀ, b, activation code)`` layers (code 1 ReLU, 2 tanh,
+    0 none), activations in place.
+
+    One network: Wᵀ ``(in, out)``, b ``(out,)``, h ``(B, in)``. Or P stacked members (population
+    evaluation): Wᵀ ``(P, in, out)``, b ``(P, 1, out)``, h ``(P, k, in)`` — member m's rows
+    times member m's weights, one ``matmul`` per layer for all.
+    """
+    for w_t, b, code in layers:
         h = h @ w_t
         h += b
         if code == 1:
