@@ -44,6 +44,18 @@ _STATE_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
     weakref.WeakKeyDictionary())
 
 
+def _adam_states(opt: torch.optim.Adam, params: list[Tensor]) -> list[dict[str, Tensor]]:
+    """``opt.state[p]`` for each parameter, created as ``torch.optim.Adam`` creates it where
+    missing (step 0, zero moments)."""
+    for p in params:
+        st = opt.state[p]
+        if not st:
+            st["step"] = torch.zeros((), dtype=torch.float32)
+            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    return [opt.state[p] for p in params]
+
+
 def adam_state_lists(opt: torch.optim.Adam, params: list[Tensor]
                      ) -> tuple[list[Tensor], list[Tensor], list[Tensor]]:
     """Adam's (exp_avg, exp_avg_sq, step) lists for ``params``, created as ``torch.optim.Adam``
@@ -56,13 +68,7 @@ def adam_state_lists(opt: torch.optim.Adam, params: list[Tensor]
         st = opt.state.get(params[0])
         if st is not None and st.get("exp_avg") is hit[1][0]:
             return hit[1], hit[2], hit[3]
-    for p in params:
-        st = opt.state[p]
-        if not st:
-            st["step"] = torch.zeros((), dtype=torch.float32)
-            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-    states = [opt.state[p] for p in params]
+    states = _adam_states(opt, params)
     lists = ([st["exp_avg"] for st in states], [st["exp_avg_sq"] for st in states],
              [st["step"] for st in states])
     _STATE_CACHE[opt] = (list(params), *lists)
@@ -123,13 +129,7 @@ def flat_adam_state(opt: torch.optim.Adam, params: list[Tensor]) -> FlatState:
             v_list = [st["exp_avg_sq"] for st in states]
             if _is_flat(flat.m, m_list) and _is_flat(flat.v, v_list):
                 return flat
-    for p, st in zip(params, states):
-        if not st:
-            st = opt.state[p]
-            st["step"] = torch.zeros((), dtype=torch.float32)
-            st["exp_avg"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
-            st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
-    states = [opt.state[p] for p in params]
+    states = _adam_states(opt, params)
     theta = _flatten_into(params)
     m = _flatten_into([st["exp_avg"] for st in states])
     v = _flatten_into([st["exp_avg_sq"] for st in states])
