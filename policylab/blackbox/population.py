@@ -172,26 +172,24 @@ class PopulationPolicy:
         self._layers: list[Any] | None = None
         self._stacked: dict[str, Tensor] | None = None
         if isinstance(policy, DeterministicPolicy):
-            own = policy.numpy_layers()
-            self._np_layers = [] if own is not None else None
-            self._layers = [] if own is None else None
-            i_np = 0
+            layers: list[Any] = []
             for i, layer in enumerate(policy.net):
-                if not isinstance(layer, nn.Linear):
-                    if self._layers is not None:
-                        self._layers.append(layer)  # elementwise activation, shared by all
-                    continue
-                W = stacked[f"net.{i}.weight"]  # (P, out, in)
-                b = stacked[f"net.{i}.bias"]  # (P, out)
-                if self._np_layers is not None:
-                    assert own is not None
-                    Wt = np.ascontiguousarray(W.transpose(1, 2).numpy(), dtype=np.float32)
-                    self._np_layers.append((Wt, b.numpy().astype(np.float32)[:, None, :],
-                                            own[i_np][2]))
-                    i_np += 1
-                else:  # (P, in, out) contiguous and (P, 1, out): y = b + x @ Wᵀ per member
-                    assert self._layers is not None
-                    self._layers.append((W.transpose(1, 2).contiguous(), b.unsqueeze(1)))
+                if isinstance(layer, nn.Linear):
+                    W = stacked[f"net.{i}.weight"]  # (P, out, in)
+                    b = stacked[f"net.{i}.bias"]  # (P, out)
+                    # (P, in, out) contiguous and (P, 1, out): y = b + x @ Wᵀ per member
+                    layers.append((W.transpose(1, 2).contiguous(), b.unsqueeze(1)))
+                else:
+                    layers.append(layer)  # elementwise activation, shared by all
+            own = policy.numpy_layers()
+            if own is None:
+                self._layers = layers
+            else:  # the same stacks as float32 arrays, with the activation codes
+                pairs = [l for l in layers if isinstance(l, tuple)]
+                self._np_layers = [
+                    (np.ascontiguousarray(Wt.numpy(), dtype=np.float32),
+                     np.ascontiguousarray(bias.numpy(), dtype=np.float32), code)
+                    for (Wt, bias), (_, _, code) in zip(pairs, own)]
         else:
             from torch.func import functional_call, vmap
 
