@@ -63,7 +63,7 @@ env_steps_per_second:
     rllab/CartPoleSwingUp-SI-v0: 1117666  # 25 copies
     rllab/MountainCar-SI-v0: 34562  # 25 copies
     rllab/AcrobotSwingUp-SI-v0: 741809  # 25 copies
-    rllab/DoubleInvertedPendulum-SI-v0: 10490  # 25 copies
+    rllab/DoubleInvertedPendulum-SI-v0: 42368  # 25 copies
     rllab/SwimmerGather-v0: 6837  # 5 copies
     rllab/AntGather-v0: 9519  # 5 copies
     rllab/SwimmerMaze-v0: 4766  # 5 copies
@@ -95,7 +95,7 @@ env_steps_per_second:
     rllab/CartPoleSwingUp-SI-v0: 4958367  # 500 copies
     rllab/MountainCar-SI-v0: 36419  # 500 copies
     rllab/AcrobotSwingUp-SI-v0: 1398130  # 500 copies
-    rllab/DoubleInvertedPendulum-SI-v0: 10450  # 500 copies
+    rllab/DoubleInvertedPendulum-SI-v0: 44991  # 500 copies
     rllab/SwimmerGather-v0: 7898  # 100 copies
     rllab/AntGather-v0: 14027  # 100 copies
     rllab/SwimmerMaze-v0: 5554  # 100 copies

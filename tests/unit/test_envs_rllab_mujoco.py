@@ -485,3 +485,37 @@ def test_ids_are_lazy_and_check_env_passes() -> None:
     for task in TASKS + PO:
         check_env(make(task), skip_render_check=True)
     assert isinstance(make("DoubleInvertedPendulum"), DoubleInvertedPendulumEnv)
+
+
+def test_si_pole_lengths_rewritten_in_place_equal_the_compiled_model() -> None:
+    """``set_pole_lengths`` on a copy of the nominal model gives the numbers MuJoCo's compiler
+    gives for the edited XML, in every array of the model, and the same trajectory."""
+    from policylab.envs.rllab.double_pendulum import build_pendulum, set_pole_lengths
+
+    rng = np.random.default_rng(0)
+    nominal = build_pendulum()
+    for pole1, pole2 in [(0.5, 1.0), (1.0, 0.5), *rng.uniform(0.5, 1.0, (3, 2))]:
+        want = build_pendulum(float(pole1), float(pole2))
+        got = copy.copy(nominal)
+        set_pole_lengths(got, float(pole1), float(pole2), mujoco.MjData(got), nominal)
+        for name in dir(want):
+            x = getattr(want, name, None)
+            if isinstance(x, np.ndarray) and not name.startswith("_"):
+                np.testing.assert_allclose(getattr(got, name), x, rtol=1e-12, atol=1e-15,
+                                           err_msg=name)  # fmt: skip
+        dw, dg = mujoco.MjData(want), mujoco.MjData(got)
+        dw.qpos[1] = dg.qpos[1] = 0.2
+        for t in range(200):
+            dw.ctrl[:] = dg.ctrl[:] = np.sin(0.1 * t)
+            mujoco.mj_step(want, dw)
+            mujoco.mj_step(got, dg)
+        np.testing.assert_allclose(dg.qpos, dw.qpos, rtol=1e-9, atol=1e-9)
+    # the nominal model is untouched and a re-draw never reaches another copy's model
+    np.testing.assert_array_equal(nominal.body_mass, build_pendulum().body_mass)
+    venv = vector_of("DoubleInvertedPendulum-SI", 4)
+    venv.reset_arrays(seed=0)
+    assert len({id(m) for m in venv.models}) == 4 and venv.model not in venv.models
+    part = venv.subset(np.array([1, 2]))
+    before = part.models[0].body_mass.copy()
+    venv.reset_arrays(seed=9)  # the parent re-draws copy 1: the subset's model stays as it was
+    np.testing.assert_array_equal(part.models[0].body_mass, before)

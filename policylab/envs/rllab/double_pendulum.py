@@ -26,13 +26,17 @@ copy ``i`` still replays the single env seeded ``seed + i``:
 - ``-SI``: both pole lengths re-drawn as 0.6 + U(−0.1, 0.4) at every reset (rllab's ``noise``
   template option), through the system-identification protocol of
   :mod:`policylab.envs.wrappers` (``param_ranges``, ``physical_params``, ``randomize_params``,
-  ``sample_params``). Each draw rebuilds that copy's model from Gymnasium's XML with
-  ``mujoco.MjSpec`` (pole geoms, the second pole's offset and the tip site move; masses and
-  inertias follow from the geoms as in rllab's template).
+  ``sample_params``). Each copy that re-draws owns a copy of the model, and a draw rewrites it
+  in place (:func:`set_pole_lengths`): the pole capsules, the second pole's offset and the tip
+  site move, and masses and inertias follow from the capsules as in rllab's template — the same
+  numbers as compiling the edited XML (tested field by field), at ~10 µs instead of the ~0.7 ms
+  compile and ~0.3 ms ``MjData`` allocation a rebuild costs.
 """
 
 from __future__ import annotations
 
+import copy
+import math
 from typing import Any, ClassVar
 
 import numpy as np
@@ -71,6 +75,52 @@ def build_pendulum(pole1: float = NOMINAL, pole2: float = NOMINAL) -> Any:
     spec.body("pole2").pos = [0, 0, pole1]
     spec.site("tip").pos = [0, 0, pole2]
     return _edit(spec.compile())
+
+
+def _capsule(radius: float, half: float, density: float) -> tuple[float, tuple[float, ...]]:
+    """Mass and principal inertia (about the centre, axis z) of a solid capsule, as MuJoCo's
+    compiler computes them for a capsule geom: a cylinder of length 2·half plus two half-balls
+    whose centres of mass sit 3r/8 beyond the cylinder's ends."""
+    h, r2 = 2.0 * half, radius * radius
+    m_ball = density * 4.0 * math.pi * radius * r2 / 3.0
+    m_cyl = density * math.pi * r2 * h
+    i_ball = 2.0 * m_ball * r2 / 5.0
+    # the half-balls' centres of mass 3r/8 beyond the cylinder's ends (parallel-axis term)
+    shift = h * h / 4.0 + 3.0 * h * radius / 8.0
+    i_xy = m_cyl * (3.0 * r2 + h * h) / 12.0 + i_ball + m_ball * shift
+    return m_ball + m_cyl, (i_xy, i_xy, m_cyl * r2 / 2.0 + i_ball)
+
+
+def set_pole_lengths(m: Any, pole1: float, pole2: float, scratch: Any, nominal: Any) -> None:
+    """Rewrite a compiled pendulum model's poles in place (what :func:`build_pendulum` compiles).
+
+    Each pole is one capsule from its body's origin up ``length`` along z, so its geom sits at
+    ``length/2`` with half-length ``length/2``; the body's mass, centre of mass and inertia are
+    that capsule's (its radius and density read from ``nominal``, the unedited model, so the
+    result depends on the lengths alone, not on earlier draws); pole 2 hangs at
+    ``(0, 0, pole1)`` and the tip site at ``(0, 0, pole2)``. ``mj_setConst`` (run on
+    ``scratch``, any ``MjData`` of this model's sizes) then recomputes what the compiler derives
+    at qpos0 (subtree masses, armature-free diagonal inertia, inverse weights).
+    """
+    mj = import_mujoco()
+    obj = mj.mjtObj
+    for geom, body, length in (("cpole", "pole", pole1), ("cpole2", "pole2", pole2)):
+        g, b = mj.mj_name2id(m, obj.mjOBJ_GEOM, geom), mj.mj_name2id(m, obj.mjOBJ_BODY, body)
+        r, old = float(nominal.geom_size[g, 0]), float(nominal.geom_size[g, 1])
+        density = float(nominal.body_mass[b]) / (math.pi * r * r * (2.0 * old + 4.0 * r / 3.0))
+        half = length / 2.0
+        mass, inertia = _capsule(r, half, density)
+        m.geom_size[g, 1] = half
+        m.geom_pos[g] = (0.0, 0.0, half)
+        m.geom_rbound[g] = r + half
+        m.geom_aabb[g, 5] = r + half
+        m.bvh_aabb[m.body_bvhadr[b], 5] = r + half
+        m.body_mass[b] = mass
+        m.body_ipos[b] = (0.0, 0.0, half)
+        m.body_inertia[b] = inertia
+    m.body_pos[mj.mj_name2id(m, obj.mjOBJ_BODY, "pole2")] = (0.0, 0.0, pole1)
+    m.site_pos[mj.mj_name2id(m, obj.mjOBJ_SITE, "tip")] = (0.0, 0.0, pole2)
+    mj.mj_setConst(m, scratch)
 
 
 class DoubleInvertedPendulumVectorEnv(MujocoVectorEnv):
@@ -121,6 +171,8 @@ class DoubleInvertedPendulumVectorEnv(MujocoVectorEnv):
         self._pole1 = np.full(n, NOMINAL)
         self._pole2 = np.full(n, NOMINAL)
         self._fifo = np.zeros((n, self.action_delay, self.model.nu))  # oldest first
+        # copy i's model is its own (safe to rewrite in place) once a draw has given it one
+        self._owns_model = [False] * n
 
     def _extra_state(self) -> dict[str, np.ndarray]:
         return {"pole1": self._pole1.copy(), "pole2": self._pole2.copy(), "fifo": self._fifo.copy()}
@@ -138,10 +190,12 @@ class DoubleInvertedPendulumVectorEnv(MujocoVectorEnv):
             self._rebuild(int(i))
 
     def _rebuild(self, i: int) -> None:
-        mj = self.mujoco
-        m = build_pendulum(float(self._pole1[i]), float(self._pole2[i]))
-        m.opt.disableflags |= int(mj.mjtDisableBit.mjDSBL_AUTORESET)
-        self._rebind_copy(i, m)
+        if not self._owns_model[i]:  # first draw: a private model (and data) for this copy
+            self._rebind_copy(i, copy.copy(self.model))
+            self._owns_model[i] = True
+        # the copy's own data serves as scratch: its state is set right after (reset, restore)
+        set_pole_lengths(self.models[i], float(self._pole1[i]), float(self._pole2[i]),
+                         self.datas[i], self.model)  # fmt: skip
 
     def _new_physics(self, i: int) -> None:
         assert self.rngs is not None
@@ -155,6 +209,17 @@ class DoubleInvertedPendulumVectorEnv(MujocoVectorEnv):
                 self._rebuild(i)
             elif self.models[i] is not self.model:
                 self._rebind_copy(i, self.model)
+                self._owns_model[i] = False
+
+    def subset(self, idx: np.ndarray) -> DoubleInvertedPendulumVectorEnv:
+        """The copies ``idx`` as their own env; they share their models with this one, so
+        neither env rewrites those models in place any more (the next draw copies first)."""
+        new = super().subset(idx)
+        assert isinstance(new, DoubleInvertedPendulumVectorEnv)
+        new._owns_model = [False] * new.num_envs
+        for i in np.asarray(idx, dtype=np.int64):
+            self._owns_model[int(i)] = False
+        return new
 
     # --- the task ----------------------------------------------------------------------------
     def _initial_qpos_qvel(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
