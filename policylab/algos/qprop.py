@@ -85,6 +85,12 @@ class Config(trpo.Config):
     """η when eta='fixed' (0 turns the control variate off: TRPO)."""
     nu: float = 0.0
     """IPG interpolation ν ∈ [0, 1]: 0 Q-Prop, 1 the deterministic policy gradient."""
+    ipg_states: str = "on_policy"
+    """States of the ν-weighted deterministic term E_s[Q_w(s, μ_θ(s))]: 'on_policy' (the
+    batch's states, s ~ ρ^π) or 'replay' (``ipg_batch_size`` states drawn uniformly from the
+    replay, s ~ ρ^β: the off-policy form of Gu et al. 2017b, Algorithm 1)."""
+    ipg_batch_size: int = 0
+    """Replay states per iteration for ipg_states='replay' (0: the on-policy batch size)."""
     qf_hidden: tuple[int, ...] = (100, 100)
     """Hidden layer sizes of Q_w (rllab++: 100×100 relu)."""
     qf_learning_rate: float = 1e-3
@@ -105,6 +111,8 @@ class Config(trpo.Config):
     def validate(self) -> None:
         super().validate()
         one_of(self, "eta", ("fixed", "conservative", "aggressive", "optimal"))
+        one_of(self, "ipg_states", ("on_policy", "replay"))
+        non_negative(self, "ipg_batch_size")
         in_range(self, "nu", 0.0, 1.0)
         positive(self, "qf_learning_rate", "qf_batch_size", "buffer_size")
         non_negative(self, "qf_updates_ratio", "learning_starts", "eta_value")
@@ -138,19 +146,28 @@ def critic_target(rew: Tensor, discount: Tensor, terminated: Tensor, q_next: Ten
 
 
 def qprop_surrogate(ratio: Tensor, adv_cv: Tensor, q_mu: Tensor, eta: Tensor, nu: float,
-                    scale: float) -> Tensor:
-    """L(θ) = (1 − ν) E[ratio (Â − ηĀ)] + scale · E[((1 − ν) η + ν) Q_w(s, μ_θ(s))].
+                    scale: float, q_mu_off: Tensor | None = None) -> Tensor:
+    """L(θ) = (1 − ν) E_ρπ[ratio (Â − ηĀ)] + scale · E_ρπ[((1 − ν) η + ν) Q_w(s, μ_θ(s))], or,
+    given ``q_mu_off`` = Q_w(s, μ_θ(s)) on off-policy states s ~ ρ^β (IPG's β),
 
-    ``adv_cv`` is the normalised (Â − ηĀ) and ``scale`` the factor it was divided by. (B,)."""
-    return (1.0 - nu) * (ratio * adv_cv).mean() + scale * (((1.0 - nu) * eta + nu) * q_mu).mean()
+        (1 − ν) {E_ρπ[ratio (Â − ηĀ)] + scale · E_ρπ[η Q_w(s, μ_θ(s))]}
+        + ν · scale · E_ρβ[Q_w(s, μ_θ(s))].
+
+    ``adv_cv`` is the normalised (Â − ηĀ) and ``scale`` the factor it was divided by. Shapes:
+    ratio, adv_cv, q_mu, eta (B,); q_mu_off (M,)."""
+    lr = (1.0 - nu) * (ratio * adv_cv).mean()
+    if q_mu_off is None:
+        return lr + scale * (((1.0 - nu) * eta + nu) * q_mu).mean()
+    return lr + scale * ((1.0 - nu) * (eta * q_mu).mean() + nu * q_mu_off.mean())
 
 
 # ----------------------------------------------------------------------------- update
 def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | None, obs: Tensor,
-                act: Tensor, adv: Tensor) -> dict[str, float]:
+                act: Tensor, adv: Tensor, off_obs: Tensor | None = None) -> dict[str, float]:
     """TRPO's trust-region step on the Q-Prop / IPG surrogate. ``critic=None``: no control
     variate and no analytic term (η = ν = 0), i.e. TRPO's own surrogate, normalised as TRPO
-    normalises it."""
+    normalises it. ``off_obs`` (M, *obs_shape): the states of the ν term (IPG's ρ^β); the KL
+    of the trust region stays on the on-policy ``obs``."""
     if critic is None:
         eta = torch.zeros_like(adv)
         cv = torch.zeros_like(adv)
@@ -172,8 +189,10 @@ def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | None, obs:
         d = policy.dist(obs)
         q_mu = (critic(obs, d.mean, frozen=True)[0] if critic is not None
                 else torch.zeros_like(adv))
+        q_off = (critic(off_obs, policy.dist(off_obs).mean, frozen=True)[0]
+                 if critic is not None and off_obs is not None else None)
         return qprop_surrogate(torch.exp(d.log_prob(act) - logp_old), raw, q_mu, eta, nu,
-                               scale)
+                               scale, q_off)
 
     stats = trpo.policy_step(cfg, policy, obs, act, adv, objective=objective)
     return {**stats, "eta_mean": float(eta.mean()), "cv_corr": _corr(adv, cv)}
@@ -235,7 +254,11 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         q_loss = fit_q(cfg, policy, critic, target, qf_opt, replay, run.np_rng,
                        int(cfg.qf_updates_ratio * N * T)) if ready else float("nan")
         b = buf.flat()
-        stats = policy_step(cfg, policy, critic if ready else None, b.obs, b.act, b.adv)
+        off_obs = None
+        if ready and cfg.ipg_states == "replay" and cfg.nu > 0:
+            off_obs = replay.sample(cfg.ipg_batch_size or N * T, run.np_rng).obs
+        stats = policy_step(cfg, policy, critic if ready else None, b.obs, b.act, b.adv,
+                            off_obs)
         stats["v_loss"] = trpo.fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
                                           cfg.num_minibatches)
         stats["explained_variance"] = explained_variance(b.value, b.v_target)

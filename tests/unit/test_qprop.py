@@ -1,18 +1,23 @@
 """Q-Prop / IPG: unbiasedness and variance reduction of the control variate on a
-linear-Gaussian bandit, the adaptive η, and ν = 0 with η = 0 being TRPO's step exactly."""
+linear-Gaussian bandit, the adaptive η, ν = 0 with η = 0 being TRPO's step exactly, and IPG's
+off-policy (replay-state) deterministic term against autograd and finite differences."""
 
 from __future__ import annotations
 
 import copy
+import csv
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
+import policylab as pl
 from policylab.algos import qprop, trpo
 from policylab.algos.qprop import control_variate, eta_weights
+from policylab.config import build_config
 from policylab.data import normalize
+from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
 from policylab.nn.qnets import EnsembleQ
 
@@ -114,3 +119,117 @@ def test_nu_one_follows_the_deterministic_gradient():
             assert (a is None or torch.all(a == 0)) and (b is None or torch.all(b == 0))
         else:
             torch.testing.assert_close(a, b)
+
+
+# ----------------------------------------------------------------------------- IPG, off-policy
+def _q_mu(critic, policy, states):
+    """Q_w(s, μ_θ(s)) for each state. (M,)."""
+    return critic(states, policy.dist(states).mean, frozen=True)[0]
+
+
+def test_nu_one_on_replay_states_is_the_gradient_of_mean_q_over_those_states():
+    """ν = 1, ipg_states='replay': ∇_θ L = scale · ∇_θ (1/M) Σ_m Q_w(s_m, μ_θ(s_m)) over the
+    off-policy states s_m only, checked against autograd of that mean and, coordinate by
+    coordinate on the output layer, against central finite differences (float64)."""
+    policy, obs, act, adv = _batch(2)
+    policy.double()
+    obs = obs.double()
+    act = act.double()
+    adv = adv.double()
+    critic = EnsembleQ(3, 2, (8,), 1).double()
+    off = torch.randn(40, 3, generator=torch.Generator().manual_seed(7)).double() * 2.0
+    scale = 0.7
+
+    def L():
+        d = policy.dist(obs)
+        ratio = torch.exp(d.log_prob(act) - d.log_prob(act).detach())
+        return qprop.qprop_surrogate(ratio, adv, critic(obs, d.mean, frozen=True)[0],
+                                     torch.full_like(adv, 0.4), 1.0, scale,
+                                     _q_mu(critic, policy, off))
+
+    params = list(policy.actor_parameters())
+    g = torch.autograd.grad(L(), params, allow_unused=True)
+    oracle = torch.autograd.grad(scale * _q_mu(critic, policy, off).mean(), params,
+                                 allow_unused=True)
+    on_policy = torch.autograd.grad(scale * _q_mu(critic, policy, obs).mean(), params,
+                                    allow_unused=True)
+    w = policy.pi.mean.weight
+    gw = g[[i for i, p in enumerate(params) if p is w][0]]
+    assert not torch.allclose(gw, on_policy[[i for i, p in enumerate(params) if p is w][0]])
+    for a, b in zip(g, oracle):
+        if a is None or b is None:
+            assert (a is None or torch.all(a == 0)) and (b is None or torch.all(b == 0))
+        else:
+            torch.testing.assert_close(a, b)
+    eps = 1e-6
+    with torch.no_grad():
+        for idx in [(0, 0), (1, 3), (0, 7)]:
+            w[idx] += eps
+            up = float(L())
+            w[idx] -= 2 * eps
+            down = float(L())
+            w[idx] += eps
+            assert (up - down) / (2 * eps) == pytest.approx(float(gw[idx]), rel=1e-5, abs=1e-9)
+
+
+def test_nu_one_replay_step_is_trpos_step_on_the_replay_dpg_objective():
+    """The whole policy_step with ν = 1 and off_obs equals trpo.policy_step maximising
+    E_{s∼β}[Q_w(s, μ_θ(s))] under the KL of the on-policy states."""
+    policy, obs, act, adv = _batch(3)
+    twin = copy.deepcopy(policy)
+    critic = EnsembleQ(3, 2, (8,), 1)
+    off = torch.randn(50, 3, generator=torch.Generator().manual_seed(1))
+    cfg = qprop.Config(nu=1.0, ipg_states="replay")
+    qprop.policy_step(cfg, policy, critic, obs, act, adv, off)
+    trpo.policy_step(trpo.Config(), twin, obs, act, adv,
+                     objective=lambda logp_old: _q_mu(critic, twin, off).mean())
+    for p, q in zip(policy.actor_parameters(), twin.actor_parameters()):
+        torch.testing.assert_close(p, q)
+    assert not torch.equal(policy.pi.mean.weight, _batch(3)[0].pi.mean.weight)  # it moved
+
+
+def test_nu_zero_with_replay_states_is_still_trpos_step_exactly():
+    policy, obs, act, adv = _batch()
+    twin = copy.deepcopy(policy)
+    cfg = qprop.Config(eta="fixed", eta_value=0.0, nu=0.0, ipg_states="replay")
+    qprop.policy_step(cfg, policy, EnsembleQ(3, 2, (8,), 1), obs, act, adv, torch.randn(30, 3))
+    trpo.policy_step(trpo.Config(), twin, obs, act, normalize(adv))
+    for p, q in zip(policy.actor_parameters(), twin.actor_parameters()):
+        assert torch.equal(p, q)
+
+
+@pytest.mark.parametrize("bad", [{"ipg_states": "behaviour"}, {"ipg_batch_size": -1}])
+def test_ipg_options_validated(bad):
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        build_config(qprop.Config, bad)
+
+
+class _Kill(Exception):
+    pass
+
+
+IPG_SMALL = dict(nu=1.0, ipg_states="replay", ipg_batch_size=32, num_envs=2, num_steps=50,
+                 learning_starts=100, qf_hidden=(16,), hidden=(16,), qf_updates_ratio=0.2)
+
+
+def test_ipg_replay_resume_equals_uninterrupted(tmp_path):
+    """Replay, target critic, both optimisers and the replay-state draws all resume: an
+    interrupted ν = 1 replay-state run ends with the uninterrupted run's parameters."""
+    total = 600  # 6 iterations of 100 steps; the critic and the ν term start in the second
+    full = pl.train("qprop", "Pendulum-v1", total_timesteps=total, seed=0, **IPG_SMALL)
+
+    def kill_at_5(run):
+        if run.iteration == 5:
+            raise _Kill  # after logging iteration 5, before checkpointing it
+
+    with pytest.raises(_Kill):
+        pl.train("qprop", "Pendulum-v1", total_timesteps=total, seed=0,
+                 run_dir=tmp_path / "r", checkpoint_every=2, callback=kill_at_5, **IPG_SMALL)
+    resumed = pl.train("qprop", "Pendulum-v1", resume=tmp_path / "r", total_timesteps=total)
+    a, b = full.policy.state_dict(), resumed.policy.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    other = pl.train("qprop", "Pendulum-v1", total_timesteps=total, seed=0,
+                     **{**IPG_SMALL, "ipg_states": "on_policy"}).policy.state_dict()
+    assert not all(torch.equal(a[k], other[k]) for k in a)  # the replay states mattered
+    rows = list(csv.DictReader(open(tmp_path / "r" / "progress.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5, 6]
