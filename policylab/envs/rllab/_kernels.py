@@ -6,16 +6,18 @@ NumPy spends a step on a chain of ~200 (cart-pole) or ~2,000 (acrobot) whole-arr
 each a pass over the N copies with its own call overhead; here one compiled call runs the whole
 step (action clip, every frame-skip substep, warm start, velocity sweeps, speed clamps, position
 iterations with their per-copy early exit, reward, termination, step count, the float32
-observation) over blocks of :data:`BLOCK` copies.
+observation) over blocks of :data:`BLOCK` (cart-pole) or :data:`AC_GROUP` (acrobot) copies.
 
 Every expression is the NumPy code's, operand for operand and in the same association (no
-``fastmath``: LLVM may then neither reassociate nor contract to FMA), so on one machine the two
-paths give the same floats (``tests/unit/test_rllab_kernels.py`` checks them for equality over
-hundreds of steps with resets). Two things differ only in form:
+``fastmath``: LLVM may then neither reassociate nor contract to FMA), and the acrobot takes its
+sin and cos in both paths from one polynomial (:mod:`policylab.envs.rllab._trig`), so on one
+machine the two paths give the same floats (``tests/unit/test_rllab_kernels.py`` checks them for
+equality over hundreds of steps with resets). Two things differ only in form:
 
 - NumPy masks finished copies' position corrections with ``× active`` (exactly ``× 1`` or
-  ``× 0``) and stops when no copy is active; a kernel stops each copy at its own first solved
-  iteration, which applies the same corrections;
+  ``× 0``) and stops when no copy is active; the cart-pole kernel stops each copy at its own
+  first solved iteration, which applies the same corrections, the acrobot's masks as NumPy does
+  and stops when no copy of its group of 8 is active;
 - NumPy runs the speed clamps over all copies when any copy needs one (a factor of exactly 1
   elsewhere); a kernel tests each copy (the two differ only for a copy whose speed is within one
   rounding of the cart-pole's 40 m/s limit, by that rounding).
@@ -35,6 +37,7 @@ import numpy as np
 from numba import njit
 
 from policylab.envs.rllab._solver import ANGULAR_SLOP, LINEAR_SLOP, MAX_ROTATION, MAX_TRANSLATION
+from policylab.envs.rllab._trig import sincos
 
 # --- cart-pole (policylab.envs.rllab.cartpole; constants repeated so the kernels stay plain) ---
 CP_CART_W = 4.0 / math.sqrt(12.0)
@@ -283,140 +286,162 @@ AC_VEL_ITERS, AC_POS_ITERS = 20, 20
 AC_GRAVITY = -10.0
 AC_TRANS2 = MAX_TRANSLATION * MAX_TRANSLATION
 AC_ROT2 = MAX_ROTATION * MAX_ROTATION
+# The acrobot's sin and cos: the NumPy reference's own polynomial (policylab.envs.rllab._trig),
+# inlined: the loops over copies below have no calls and no branches, and LLVM vectorizes them.
+_sincos = njit(cache=True, inline="always", error_model="numpy")(sincos)
+
+# The acrobot's kernel steps groups of AC_GROUP copies held in a flat scratch array ``w``, a row
+# of AC_GROUP entries per quantity (a short last group is padded with copies of its first column,
+# computed and dropped). Each phase is a loop over the group's columns with a fixed trip count;
+# rows at constant offsets let LLVM see that they never overlap, so it vectorizes with no alias
+# checks. The position iterations run over sub-groups of AC_PGROUP copies the way the NumPy
+# reference runs all copies: corrections × active (1 or 0), until none of them is active.
+# ``error_model="numpy"``: a division by zero gives inf as in NumPy (no exception branch).
+AC_GROUP, AC_PGROUP = 16, 8
+(_ELL, _M, _I, _H, _MOTOR, _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2,
+ _EX, _EY, _SX, _SY, _B11, _B12, _B22, _CC1, _CC2, _EAX, _EAY, _F1, _F2, _RBX, _RBY,
+ _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _ACT, _REW, _S1, _CO1, _S2, _CO2,
+ _NS) = range(0, 47 * AC_GROUP, AC_GROUP)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _integrate_position(cx, cy, a, vx, vy, w):  # noqa: ANN001, ANN202
-    """``_solver.integrate_position`` for one body of one copy."""
+    """``_solver.integrate_position`` for one body of one copy (its clamps as factors, 1 if off)."""
     tx, ty = AC_DT * vx, AC_DT * vy
     t2 = tx * tx + ty * ty
-    if t2 > AC_TRANS2:
-        ratio = MAX_TRANSLATION / math.sqrt(t2)
-        vx *= ratio
-        vy *= ratio
+    ratio = MAX_TRANSLATION / math.sqrt(t2) if t2 > AC_TRANS2 else 1.0
+    vx *= ratio
+    vy *= ratio
     rot = AC_DT * w
-    if rot * rot > AC_ROT2:
-        w *= MAX_ROTATION / abs(rot)
+    w *= MAX_ROTATION / abs(rot) if rot * rot > AC_ROT2 else 1.0
     return cx + AC_DT * vx, cy + AC_DT * vy, a + AC_DT * w, vx, vy, w
 
 
-# the acrobot's block kernel: the same phases, 2 × 19 sweeps per step
-# rows of the block scratch
-(_M, _I, _H, _B11, _B12, _B22, _CC1, _CC2, _EAX, _EAY, _F1, _F2, _RBX, _RBY,
- _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _W1, _V2X, _V2Y, _W2, _NS) = range(27)
+@njit(cache=True, inline="always", error_model="numpy")
+def _tip_distance(ell, c2x, c2y, ca, sa):  # noqa: ANN001, ANN202
+    """``AcrobotVectorEnv.tip_distance`` from link 2's centre and cos / sin of its angle."""
+    h = 0.5 * ell
+    ox, oy = c2x - h * sa, c2y + h * ca
+    dx, dy = ox - ell * sa, oy - ell * ca - 2.0 * ell
+    return math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=True, inline="always")
-def _acrobot_block(s, ex_, ey_, sx_, sy_, u, i0, i1, sc):  # noqa: ANN001, ANN202, C901
-    """``AcrobotVectorEnv._physics`` (both Box2D steps) for copies ``i0 .. i1 - 1``."""
-    nb = i1 - i0
-    for _sub in range(AC_FRAME_SKIP):
-        # A: velocity integration, arms, warm start, sweep 1 (per copy)
-        for k in range(nb):
-            i = i0 + k
-            ell = s[0, i]
-            m = 1.0 / (AC_DENSITY * AC_WIDTH * ell)
-            ii = 1.0 / (AC_DENSITY * AC_WIDTH * ell * (ell * ell + AC_WIDTH * AC_WIDTH) / 12.0)
-            h = 0.5 * ell
-            motor = AC_DT * u[i]
-            a1, v1x, v1y, w1 = s[3, i], s[4, i], s[5, i], s[6, i]
-            a2, v2x, v2y, w2 = s[9, i], s[10, i], s[11, i], s[12, i]
-            ex, ey, sx, sy = ex_[i], ey_[i], sx_[i], sy_[i]
-            v2x += AC_DT * (0.0 + m * 0.0)
-            v2y += AC_DT * (AC_GRAVITY + m * 0.0)
-            v1x += AC_DT * (0.0 + m * 0.0)
-            v1y += AC_DT * (AC_GRAVITY + m * 0.0)
-            s1, co1, s2, co2 = math.sin(a1), math.cos(a1), math.sin(a2), math.cos(a2)
-            rax, ray = h * s1, -h * co1
-            rbx, rby = -h * s2, h * co2
-            r1x, r1y = -rax, -ray
-            k11 = 2 * m + ii * (ray * ray + rby * rby)
-            k12 = -ii * (ray * rax + rby * rbx)
-            k22 = 2 * m + ii * (rax * rax + rbx * rbx)
-            det = 1.0 / (k11 * k22 - k12 * k12)
-            b11, b12, b22 = -det * k22, det * k12, -det * k11
-            q11, q12, q22 = m + ii * r1y * r1y, -ii * r1y * r1x, m + ii * r1x * r1x
-            dets = 1.0 / (q11 * q22 - q12 * q12)
-            d11, d12, d22 = -dets * q22, dets * q12, -dets * q11
-            v1x -= m * ex
-            v1y -= m * ey
-            w1 -= ii * (rax * ey - ray * ex) + ii * motor
-            v2x += m * ex
-            v2y += m * ey
-            w2 += ii * (rbx * ey - rby * ex) + ii * motor
-            v1x += m * sx
-            v1y += m * sy
-            w1 += ii * (r1x * sy - r1y * sx)
-            cdx = v2x - w2 * rby - v1x + w1 * ray
-            cdy = v2y + w2 * rbx - v1y - w1 * rax
-            lx, ly = b11 * cdx + b12 * cdy, b12 * cdx + b22 * cdy
-            ex += lx
-            ey += ly
-            v1x -= m * lx
-            v1y -= m * ly
-            w1 -= ii * (rax * ly - ray * lx)
-            v2x += m * lx
-            v2y += m * ly
-            w2 += ii * (rbx * ly - rby * lx)
-            px, py = v1x - w1 * r1y, v1y + w1 * r1x
-            tx, ty = d11 * px + d12 * py, d12 * px + d22 * py
-            sx += tx
-            sy += ty
-            w1 += ii * (r1x * ty - r1y * tx)
-            p11, p12 = -m - ii * ray * r1y, ii * rax * r1y
-            p21, p22 = ii * ray * r1x, -m - ii * rax * r1x
-            g11, g12 = d11 * p11 + d12 * p21, d11 * p12 + d12 * p22
-            g21, g22 = d12 * p11 + d22 * p21, d12 * p12 + d22 * p22
-            sc[_M, k], sc[_I, k], sc[_H, k] = m, ii, h
-            sc[_B11, k], sc[_B12, k], sc[_B22, k] = b11, b12, b22
-            sc[_CC1, k] = ii * ray + ii * (r1x * g21 - r1y * g11)
-            sc[_CC2, k] = -ii * rax + ii * (r1x * g22 - r1y * g12)
-            sc[_EAX, k], sc[_EAY, k] = 2.0 * rax, 2.0 * ray
-            sc[_F1, k], sc[_F2, k] = ii * rbx, ii * rby
-            sc[_RBX, k], sc[_RBY, k] = rbx, rby
-            sc[_G11, k], sc[_G12, k], sc[_G21, k], sc[_G22, k] = g11, g12, g21, g22
-            sc[_R1X, k], sc[_R1Y, k] = r1x, r1y
-            sc[_W1, k], sc[_V2X, k], sc[_V2Y, k], sc[_W2, k] = w1, v2x, v2y, w2
-            sc[_LSX, k], sc[_LSY, k] = 0.0, 0.0
-            s[4, i], s[5, i] = v1x, v1y
-            ex_[i], ey_[i], sx_[i], sy_[i] = ex, ey, sx, sy
-        # B: sweeps 2..20, independent across copies
-        b11r, b12r, b22r = sc[_B11], sc[_B12], sc[_B22]
-        cc1r, cc2r, eaxr, eayr = sc[_CC1], sc[_CC2], sc[_EAX], sc[_EAY]
-        f1r, f2r, rbxr, rbyr, mr = sc[_F1], sc[_F2], sc[_RBX], sc[_RBY], sc[_M]
-        w1r, v2xr, v2yr, w2r, lsxr, lsyr = sc[_W1], sc[_V2X], sc[_V2Y], sc[_W2], sc[_LSX], sc[_LSY]
-        for _ in range(AC_VEL_ITERS - 1):
-            for k in range(nb):
-                w1, v2x, v2y, w2 = w1r[k], v2xr[k], v2yr[k], w2r[k]
-                cdx = v2x - w2 * rbyr[k] + w1 * eayr[k]
-                cdy = v2y + w2 * rbxr[k] - w1 * eaxr[k]
-                lx = b11r[k] * cdx + b12r[k] * cdy
-                ly = b12r[k] * cdx + b22r[k] * cdy
-                w1r[k] = w1 + (cc1r[k] * lx + cc2r[k] * ly)
-                v2xr[k] = v2x + mr[k] * lx
-                v2yr[k] = v2y + mr[k] * ly
-                w2r[k] = w2 + (f1r[k] * ly - f2r[k] * lx)
-                lsxr[k] += lx
-                lsyr[k] += ly
-        # C: finish the velocities, positions, position iterations (per copy)
-        for k in range(nb):
-            i = i0 + k
-            m, ii, h = sc[_M, k], sc[_I, k], sc[_H, k]
-            lsx, lsy = sc[_LSX, k], sc[_LSY, k]
-            ex_[i] += lsx
-            ey_[i] += lsy
-            sx_[i] += sc[_G11, k] * lsx + sc[_G12, k] * lsy
-            sy_[i] += sc[_G21, k] * lsx + sc[_G22, k] * lsy
-            w1, v2x, v2y, w2 = sc[_W1, k], sc[_V2X, k], sc[_V2Y, k], sc[_W2, k]
-            v1x = w1 * sc[_R1Y, k]
-            v1y = -w1 * sc[_R1X, k]
-            c1x, c1y, a1 = s[1, i], s[2, i], s[3, i]
-            c2x, c2y, a2 = s[7, i], s[8, i], s[9, i]
-            c2x, c2y, a2, v2x, v2y, w2 = _integrate_position(c2x, c2y, a2, v2x, v2y, w2)
-            c1x, c1y, a1, v1x, v1y, w1 = _integrate_position(c1x, c1y, a1, v1x, v1y, w1)
-            for _ in range(AC_POS_ITERS):
-                rax, ray = h * math.sin(a1), -h * math.cos(a1)
-                rbx, rby = -h * math.sin(a2), h * math.cos(a2)
+@njit(cache=True, inline="always", error_model="numpy")
+def _acrobot_velocities(w):  # noqa: ANN001, ANN202
+    """``_velocity_phase`` and the position integration, for the group in ``w``."""
+    # velocity integration, arms, K⁻¹, warm start, sweep 1
+    for k in range(AC_GROUP):
+        m, ii, h, motor = w[_M + k], w[_I + k], w[_H + k], w[_MOTOR + k]
+        a1, v1x, v1y, w1 = w[_A1 + k], w[_V1X + k], w[_V1Y + k], w[_W1 + k]
+        a2, v2x, v2y, w2 = w[_A2 + k], w[_V2X + k], w[_V2Y + k], w[_W2 + k]
+        ex, ey, sx, sy = w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k]
+        v2x += AC_DT * (0.0 + m * 0.0)
+        v2y += AC_DT * (AC_GRAVITY + m * 0.0)
+        v1x += AC_DT * (0.0 + m * 0.0)
+        v1y += AC_DT * (AC_GRAVITY + m * 0.0)
+        s1, co1 = _sincos(a1)
+        s2, co2 = _sincos(a2)
+        rax, ray = h * s1, -h * co1
+        rbx, rby = -h * s2, h * co2
+        r1x, r1y = -rax, -ray
+        k11 = 2 * m + ii * (ray * ray + rby * rby)
+        k12 = -ii * (ray * rax + rby * rbx)
+        k22 = 2 * m + ii * (rax * rax + rbx * rbx)
+        det = 1.0 / (k11 * k22 - k12 * k12)
+        b11, b12, b22 = -det * k22, det * k12, -det * k11
+        q11, q12, q22 = m + ii * r1y * r1y, -ii * r1y * r1x, m + ii * r1x * r1x
+        dets = 1.0 / (q11 * q22 - q12 * q12)
+        d11, d12, d22 = -dets * q22, dets * q12, -dets * q11
+        v1x -= m * ex
+        v1y -= m * ey
+        w1 -= ii * (rax * ey - ray * ex) + ii * motor
+        v2x += m * ex
+        v2y += m * ey
+        w2 += ii * (rbx * ey - rby * ex) + ii * motor
+        v1x += m * sx
+        v1y += m * sy
+        w1 += ii * (r1x * sy - r1y * sx)
+        cdx = v2x - w2 * rby - v1x + w1 * ray
+        cdy = v2y + w2 * rbx - v1y - w1 * rax
+        lx, ly = b11 * cdx + b12 * cdy, b12 * cdx + b22 * cdy
+        ex += lx
+        ey += ly
+        v1x -= m * lx
+        v1y -= m * ly
+        w1 -= ii * (rax * ly - ray * lx)
+        v2x += m * lx
+        v2y += m * ly
+        w2 += ii * (rbx * ly - rby * lx)
+        px, py = v1x - w1 * r1y, v1y + w1 * r1x
+        tx, ty = d11 * px + d12 * py, d12 * px + d22 * py
+        sx += tx
+        sy += ty
+        w1 += ii * (r1x * ty - r1y * tx)
+        p11, p12 = -m - ii * ray * r1y, ii * rax * r1y
+        p21, p22 = ii * ray * r1x, -m - ii * rax * r1x
+        g11, g12 = d11 * p11 + d12 * p21, d11 * p12 + d12 * p22
+        g21, g22 = d12 * p11 + d22 * p21, d12 * p12 + d22 * p22
+        w[_B11 + k], w[_B12 + k], w[_B22 + k] = b11, b12, b22
+        w[_CC1 + k] = ii * ray + ii * (r1x * g21 - r1y * g11)
+        w[_CC2 + k] = -ii * rax + ii * (r1x * g22 - r1y * g12)
+        w[_EAX + k], w[_EAY + k] = 2.0 * rax, 2.0 * ray
+        w[_F1 + k], w[_F2 + k] = ii * rbx, ii * rby
+        w[_RBX + k], w[_RBY + k] = rbx, rby
+        w[_G11 + k], w[_G12 + k], w[_G21 + k], w[_G22 + k] = g11, g12, g21, g22
+        w[_R1X + k], w[_R1Y + k] = r1x, r1y
+        w[_W1 + k], w[_V2X + k], w[_V2Y + k], w[_W2 + k] = w1, v2x, v2y, w2
+        w[_LSX + k], w[_LSY + k] = 0.0, 0.0
+        w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k] = ex, ey, sx, sy
+    # sweeps 2..20, a sweep of the whole group at a time
+    for _ in range(AC_VEL_ITERS - 1):
+        for k in range(AC_GROUP):
+            w1, v2x, v2y, w2 = w[_W1 + k], w[_V2X + k], w[_V2Y + k], w[_W2 + k]
+            cdx = v2x - w2 * w[_RBY + k] + w1 * w[_EAY + k]
+            cdy = v2y + w2 * w[_RBX + k] - w1 * w[_EAX + k]
+            lx = w[_B11 + k] * cdx + w[_B12 + k] * cdy
+            ly = w[_B12 + k] * cdx + w[_B22 + k] * cdy
+            w[_W1 + k] = w1 + (w[_CC1 + k] * lx + w[_CC2 + k] * ly)
+            w[_V2X + k] = v2x + w[_M + k] * lx
+            w[_V2Y + k] = v2y + w[_M + k] * ly
+            w[_W2 + k] = w2 + (w[_F1 + k] * ly - w[_F2 + k] * lx)
+            w[_LSX + k] += lx
+            w[_LSY + k] += ly
+    # accumulated impulses, link 1's velocity, positions
+    for k in range(AC_GROUP):
+        lsx, lsy = w[_LSX + k], w[_LSY + k]
+        w[_EX + k] += lsx
+        w[_EY + k] += lsy
+        w[_SX + k] += w[_G11 + k] * lsx + w[_G12 + k] * lsy
+        w[_SY + k] += w[_G21 + k] * lsx + w[_G22 + k] * lsy
+        w1, v2x, v2y, w2 = w[_W1 + k], w[_V2X + k], w[_V2Y + k], w[_W2 + k]
+        v1x = w1 * w[_R1Y + k]
+        v1y = -w1 * w[_R1X + k]
+        c2x, c2y, a2, v2x, v2y, w2 = _integrate_position(w[_C2X + k], w[_C2Y + k], w[_A2 + k],
+                                                         v2x, v2y, w2)
+        c1x, c1y, a1, v1x, v1y, w1 = _integrate_position(w[_C1X + k], w[_C1Y + k], w[_A1 + k],
+                                                         v1x, v1y, w1)
+        w[_C1X + k], w[_C1Y + k], w[_A1 + k], w[_V1X + k], w[_V1Y + k], w[_W1 + k] = (
+            c1x, c1y, a1, v1x, v1y, w1)
+        w[_C2X + k], w[_C2Y + k], w[_A2 + k], w[_V2X + k], w[_V2Y + k], w[_W2 + k] = (
+            c2x, c2y, a2, v2x, v2y, w2)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _acrobot_positions(w):  # noqa: ANN001, ANN202
+    """``_position_phase``: elbow then shoulder corrections × active, until none is active."""
+    for j0 in range(0, AC_GROUP, AC_PGROUP):
+        for k in range(j0, j0 + AC_PGROUP):
+            w[_ACT + k] = 1.0
+        for _ in range(AC_POS_ITERS):
+            nact = 0
+            for k in range(j0, j0 + AC_PGROUP):
+                m, ii, h, act = w[_M + k], w[_I + k], w[_H + k], w[_ACT + k]
+                c1x, c1y, a1 = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
+                c2x, c2y, a2 = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
+                s1, co1 = _sincos(a1)
+                s2, co2 = _sincos(a2)
+                rax, ray = h * s1, -h * co1
+                rbx, rby = -h * s2, h * co2
                 cx = c2x + rbx - c1x - rax
                 cy = c2y + rby - c1y - ray
                 ok = cx * cx + cy * cy <= SLOP2
@@ -426,78 +451,113 @@ def _acrobot_block(s, ex_, ey_, sx_, sy_, u, i0, i1, sc):  # noqa: ANN001, ANN20
                 det = 1.0 / (k11 * k22 - k12 * k12)
                 ix = det * (k12 * cy - k22 * cx)
                 iy = det * (k12 * cx - k11 * cy)
+                ix *= act
+                iy *= act
                 c1x -= m * ix
                 c1y -= m * iy
                 a1 -= ii * (rax * iy - ray * ix)
                 c2x += m * ix
                 c2y += m * iy
                 a2 += ii * (rbx * iy - rby * ix)
-                r1x, r1y = -h * math.sin(a1), h * math.cos(a1)
+                s1, co1 = _sincos(a1)
+                r1x, r1y = -h * s1, h * co1
                 cx = c1x + r1x
                 cy = c1y + r1y
-                ok = ok and cx * cx + cy * cy <= SLOP2
+                ok = ok & (cx * cx + cy * cy <= SLOP2)
                 k11 = m + ii * r1y * r1y
                 k12 = -ii * r1x * r1y
                 k22 = m + ii * r1x * r1x
                 det = 1.0 / (k11 * k22 - k12 * k12)
                 ix = det * (k12 * cy - k22 * cx)
                 iy = det * (k12 * cx - k11 * cy)
+                ix *= act
+                iy *= act
                 c1x += m * ix
                 c1y += m * iy
                 a1 += ii * (r1x * iy - r1y * ix)
-                if ok:
-                    break
-            s[1, i], s[2, i], s[3, i], s[4, i], s[5, i], s[6, i] = c1x, c1y, a1, v1x, v1y, w1
-            s[7, i], s[8, i], s[9, i], s[10, i], s[11, i], s[12, i] = c2x, c2y, a2, v2x, v2y, w2
+                act = 0.0 if ok else act
+                nact += 0 if act == 0.0 else 1
+                w[_ACT + k] = act
+                w[_C1X + k], w[_C1Y + k], w[_A1 + k] = c1x, c1y, a1
+                w[_C2X + k], w[_C2Y + k], w[_A2 + k] = c2x, c2y, a2
+            if nact == 0:
+                break
 
 
-@njit(cache=True, inline="always")
-def _tip_distance(ell, c2x, c2y, ca, sa):  # noqa: ANN001, ANN202
-    """``AcrobotVectorEnv.tip_distance`` from link 2's centre and cos / sin of its angle."""
-    h = 0.5 * ell
-    ox, oy = c2x - h * sa, c2y + h * ca
-    dx, dy = ox - ell * sa, oy - ell * ca - 2.0 * ell
-    return math.sqrt(dx * dx + dy * dy)
+@njit(cache=True, inline="always", error_model="numpy")
+def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w):  # noqa: ANN001, ANN202
+    """``AcrobotVectorEnv._physics`` (both Box2D steps) for copies ``i0 .. i1 - 1``, then the
+    reward and sin / cos of both angles (rows _REW, _S1 .. _CO2 of ``w``)."""
+    nb = i1 - i0
+    for k in range(nb):
+        i = i0 + k
+        ell = s[0, i]
+        w[_ELL + k] = ell
+        w[_M + k] = 1.0 / (AC_DENSITY * AC_WIDTH * ell)
+        w[_I + k] = 1.0 / (AC_DENSITY * AC_WIDTH * ell * (ell * ell + AC_WIDTH * AC_WIDTH) / 12.0)
+        w[_H + k] = 0.5 * ell
+        w[_MOTOR + k] = AC_DT * u[i]
+        for r in range(12):
+            w[_C1X + r * AC_GROUP + k] = s[1 + r, i]
+        w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k] = ex_[i], ey_[i], sx_[i], sy_[i]
+    for k in range(nb, AC_GROUP):
+        for r in range(0, _SY + AC_GROUP, AC_GROUP):
+            w[r + k] = w[r]
+    for _sub in range(AC_FRAME_SKIP):
+        _acrobot_velocities(w)
+        _acrobot_positions(w)
+    for k in range(AC_GROUP):
+        s1, co1 = _sincos(w[_A1 + k])
+        s2, co2 = _sincos(w[_A2 + k])
+        w[_REW + k] = -_tip_distance(w[_ELL + k], w[_C2X + k], w[_C2Y + k], co2, s2)
+        w[_S1 + k], w[_CO1 + k], w[_S2 + k], w[_CO2 + k] = s1, co1, s2, co2
+    for k in range(nb):
+        i = i0 + k
+        for r in range(12):
+            s[1 + r, i] = w[_C1X + r * AC_GROUP + k]
+        ex_[i], ey_[i], sx_[i], sy_[i] = w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def acrobot_physics(s, ex, ey, sx, sy, u, rew):  # noqa: ANN001, ANN201
     """``_physics(u)`` for all copies (u already clipped): state and warm starts in place."""
     n = s.shape[1]
-    sc = np.empty((_NS, BLOCK))
-    for i0 in range(0, n, BLOCK):
-        i1 = min(i0 + BLOCK, n)
-        _acrobot_block(s, ex, ey, sx, sy, u, i0, i1, sc)
-        for i in range(i0, i1):
-            a2 = s[9, i]
-            rew[i] = -_tip_distance(s[0, i], s[7, i], s[8, i], math.cos(a2), math.sin(a2))
+    w = np.empty(_NS)
+    for i0 in range(0, n, AC_GROUP):
+        i1 = min(i0 + AC_GROUP, n)
+        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w)
+        for k in range(i1 - i0):
+            rew[i0 + k] = w[_REW + k]
 
 
-@njit(cache=True)
+# the acrobot's observation from the rows of ``w``: (sin θ₁, cos θ₁, θ̇₁, sin θ₂, cos θ₂, θ̇₂)
+_AC_OBS = (_S1, _CO1, _W1, _S2, _CO2, _W2)
+
+
+@njit(cache=True, error_model="numpy")
 def acrobot_step(s, ex, ey, sx, sy, actions, high, obs_idx, steps, max_steps,  # noqa: ANN001, ANN201
                  rew, term, trunc, obs):
     """Clip, step, reward, count, observe (float32) every copy; returns how many finished."""
     n = s.shape[1]
-    sc = np.empty((_NS, BLOCK))
+    w = np.empty(_NS)
     u = np.empty(n)
-    full = np.empty(6)
+    rows = np.empty(obs_idx.shape[0], np.int64)
+    for j in range(obs_idx.shape[0]):
+        rows[j] = _AC_OBS[obs_idx[j]]
     ndone = 0
-    for i0 in range(0, n, BLOCK):
-        i1 = min(i0 + BLOCK, n)
+    for i0 in range(0, n, AC_GROUP):
+        i1 = min(i0 + AC_GROUP, n)
         for i in range(i0, i1):
             u[i] = _clip(actions[i], high)
-        _acrobot_block(s, ex, ey, sx, sy, u, i0, i1, sc)
-        for i in range(i0, i1):
-            a1, a2 = s[3, i], s[9, i]
-            ca, sa = math.cos(a2), math.sin(a2)
-            rew[i] = -_tip_distance(s[0, i], s[7, i], s[8, i], ca, sa)
+        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w)
+        for k in range(i1 - i0):
+            i = i0 + k
+            rew[i] = w[_REW + k]
             term[i] = False
             steps[i] += 1
             trunc[i] = max_steps >= 0 and steps[i] >= max_steps
-            full[0], full[1], full[2] = math.sin(a1), math.cos(a1), s[6, i]
-            full[3], full[4], full[5] = sa, ca, s[12, i]
-            for j in range(obs_idx.shape[0]):
-                obs[i, j] = np.float32(full[obs_idx[j]])
+            for j in range(rows.shape[0]):
+                obs[i, j] = np.float32(w[rows[j] + k])
             if trunc[i]:
                 ndone += 1
     return ndone

@@ -36,6 +36,7 @@ from policylab.envs.rllab._solver import (
     integrate_position,
     integrate_velocity,
 )
+from policylab.envs.rllab._trig import sincos
 from policylab.envs.rllab.base import RllabVectorEnv, numba_kernels
 
 DENSITY, WIDTH = 5.0, 0.1
@@ -125,8 +126,10 @@ class AcrobotVectorEnv(RllabVectorEnv):
         slop2 = LINEAR_SLOP * LINEAR_SLOP
         for _ in range(POS_ITERS):
             # elbow: r_A = R(θ₁)(0, −h), r_B = R(θ₂)(0, h), C = c₂ + r_B − c₁ − r_A
-            rax, ray = h * np.sin(l1.a), -h * np.cos(l1.a)
-            rbx, rby = -h * np.sin(l2.a), h * np.cos(l2.a)
+            s1, c1 = sincos(l1.a)
+            s2, c2 = sincos(l2.a)
+            rax, ray = h * s1, -h * c1
+            rbx, rby = -h * s2, h * c2
             cx = l2.cx + rbx - l1.cx - rax
             cy = l2.cy + rby - l1.cy - ray
             ok = cx * cx + cy * cy <= slop2
@@ -146,7 +149,8 @@ class AcrobotVectorEnv(RllabVectorEnv):
             l2.cy += m * iy
             l2.a += i * (rbx * iy - rby * ix)
             # shoulder (ground anchor at the origin): r₁ = R(θ₁)(0, h), C = c₁ + r₁
-            r1x, r1y = -h * np.sin(l1.a), h * np.cos(l1.a)
+            s1, c1 = sincos(l1.a)
+            r1x, r1y = -h * s1, h * c1
             cx = l1.cx + r1x
             cy = l1.cy + r1y
             ok &= cx * cx + cy * cy <= slop2
@@ -181,7 +185,7 @@ class AcrobotVectorEnv(RllabVectorEnv):
           map of the elbow's (summed at the end).
         """
         # arms: elbow on link 1 r_A = R(θ₁)(0, −h), on link 2 r_B = R(θ₂)(0, h); shoulder r₁ = −r_A
-        s1, c1, s2, c2 = np.sin(l1.a), np.cos(l1.a), np.sin(l2.a), np.cos(l2.a)
+        (s1, c1), (s2, c2) = sincos(l1.a), sincos(l2.a)
         rax, ray = h * s1, -h * c1
         rbx, rby = -h * s2, h * c2
         r1x, r1y = -rax, -ray
@@ -263,7 +267,7 @@ class AcrobotVectorEnv(RllabVectorEnv):
         """rllab's ``‖get_tip_pos() − (0, 2ℓ)‖`` from a state ``(S, k)``."""
         ell, c2x, c2y, a2 = s[0], s[_C2X], s[_C2Y], s[_A2]
         h = 0.5 * ell
-        ca, sa = np.cos(a2), np.sin(a2)
+        sa, ca = sincos(a2)
         ox, oy = c2x - h * sa, c2y + h * ca  # link 2's origin: centre − R(θ₂)(0, −ℓ/2)
         dx, dy = ox - ell * sa, oy - ell * ca - 2.0 * ell
         return np.sqrt(dx * dx + dy * dy)
@@ -276,6 +280,5 @@ class AcrobotVectorEnv(RllabVectorEnv):
             self.act_high, self._obs_idx, self.steps, horizon, rew, term, trunc, obs)
 
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
-        a1, a2 = state[_A1], state[_A2]
-        return np.stack([np.sin(a1), np.cos(a1), state[_W1],
-                         np.sin(a2), np.cos(a2), state[_W2]], axis=1)
+        (s1, c1), (s2, c2) = sincos(state[_A1]), sincos(state[_A2])
+        return np.stack([s1, c1, state[_W1], s2, c2, state[_W2]], axis=1)
