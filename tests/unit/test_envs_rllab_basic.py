@@ -27,9 +27,9 @@ ACRO_ROWS = [3, 6, 9, 12]  # θ₁, θ̇₁, θ₂, θ̇₂
 
 
 @pytest.fixture(autouse=True)
-def _box2d_for_mountain_car(request: pytest.FixtureRequest) -> None:
-    """Mountain Car runs on Box2D itself (and the cross-checks build Box2D models)."""
-    if any(k in request.node.name.lower() for k in ("mountain", "box2d", "subset")):
+def _box2d_for_cross_checks(request: pytest.FixtureRequest) -> None:
+    """The cross-checks build Box2D models."""
+    if "box2d" in request.node.name.lower():
         pytest.importorskip("Box2D")
 
 
@@ -167,32 +167,39 @@ def test_acrobot_follows_box2d(mode: str, tol: float) -> None:
     assert worst < tol
 
 
-def test_mountain_car_is_rllabs_box2d_loop() -> None:
-    """The env's trajectory equals a hand-written rllab loop on the Box2D model."""
+def test_mountain_car_follows_rllabs_box2d_loop() -> None:
+    """The env's trajectory follows a hand-written rllab loop on the Box2D model (50 steps).
+
+    The contact step is ported (float64 vs Box2D's float32); its fidelity is measured in
+    ``tests/unit/test_rllab_mountain_car.py``, whose tolerance this uses.
+    """
+    from policylab.envs.rllab.mountain_car import TRAJECTORY_TOL
+
     bm = pytest.importorskip("policylab.envs.rllab.box2d_models")
     env = MountainCarVectorEnv(num_envs=3, max_episode_steps=None)
     obs0 = env.reset_arrays(seed=2)
     rng = np.random.default_rng(0)
+    tol_x, tol_v = TRAJECTORY_TOL[0], TRAJECTORY_TOL[3]
     for i in range(3):
         m = bm.mountain_car()
         cart = m.bodies["cart"]
-        cart.linearVelocity = (float(env._start[4, i]), 0.0)
-        assert obs0[i, 0] == 0.0 and obs0[i, 1] == np.float32(env._start[4, i])
-        us = rng.uniform(-1, 1, size=80)
+        cart.linearVelocity = (float(env.state[4, i]), 0.0)
+        assert obs0[i, 0] == 0.0 and obs0[i, 1] == np.float32(env.state[4, i])
+        us = rng.uniform(-1, 1, size=50)
         rows = []
         for u in us:
             bm.push(m, "cart", u)
             bm.step(m)
             (x, y), (vx, _) = cart.position, cart.linearVelocity
-            rows.append((x, vx, -1.0 + y, x >= 0.6 or abs(x) >= 2.0))
+            rows.append((x, vx, -1.0 + y))
         env_i = MountainCarVectorEnv(num_envs=1, max_episode_steps=None)
         env_i.reset_arrays(seed=2 + i)
         for t, u in enumerate(us):
             obs, rew, term, _, final = env_i.step_arrays(np.array([[u]]))
-            x, vx, r, done = rows[t]
-            assert final[0, 0] == np.float32(x) and final[0, 1] == np.float32(vx)
-            assert rew[0] == r and term[0] == done
-            if done:
+            x, vx, r = rows[t]
+            assert abs(final[0, 0] - x) < tol_x and abs(final[0, 1] - vx) < tol_v
+            assert abs(rew[0] - r) < TRAJECTORY_TOL[1]
+            if term[0]:
                 break
 
 
@@ -265,7 +272,7 @@ def test_mountain_car_reward_and_termination() -> None:
     for _ in range(150):
         u = np.where(env.state[4] >= 0, 1.0, -1.0) * rng.uniform(0.5, 1.2, 6)
         obs, rew, term, _, final = env.step_arrays(u.reshape(6, 1))
-        # reward −1 + height of the car's centre (y is float32 from Box2D, reset or not)
+        # reward −1 + height of the car's centre
         x = final[:, 0].astype(np.float64)
         assert np.all(term == ((x >= np.float32(0.6)) | (np.abs(x) >= np.float32(2.0))))
         assert np.all((rew > -1.0) & (rew < 1.5))
@@ -398,7 +405,7 @@ def test_subset_continues_the_copies_and_leaves_the_parent() -> None:
             t_ref = ref.step(a)
             t_sub = sub.step(a[[1, 3]])
             np.testing.assert_array_equal(t_sub.obs, t_ref.obs[[1, 3]])
-        # the parent is where it was (Mountain Car rebuilds the handed-over worlds by replay)
+        # the parent is where it was
         a = np.full((4, 1), 0.5, np.float32)
         np.testing.assert_array_equal(full.step(a).obs, twin.step(a).obs)
 

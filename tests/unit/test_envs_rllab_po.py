@@ -29,9 +29,9 @@ PARAM = {"CartPoleBalancing": ("pole_length", 0.5, 1.5), "CartPoleSwingUp":
 
 
 @pytest.fixture(autouse=True)
-def _box2d_for_mountain_car(request: pytest.FixtureRequest) -> None:
-    """Mountain Car runs on Box2D itself (and the cross-checks build Box2D models)."""
-    if any(k in request.node.name.lower() for k in ("mountain", "box2d", "subset")):
+def _box2d_for_cross_checks(request: pytest.FixtureRequest) -> None:
+    """The cross-checks build Box2D models."""
+    if "box2d" in request.node.name.lower():
         pytest.importorskip("Box2D")
 
 

@@ -142,9 +142,12 @@ def test_backend_choice_and_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     assert gym.make("rllab/AcrobotSwingUp-v0", backend="numpy").unwrapped.venv.backend == "numpy"
     with pytest.raises(EnvError, match="unknown backend"):
         cls(num_envs=2, backend="cuda")
+    mountain = native_class("rllab/MountainCar-v0")
+    assert mountain(num_envs=1).backend == "numba"  # its contact code compiled (_contact)
+    no_kernel = type("NoKernel", (mountain,), {"has_kernels": False})
     with pytest.raises(EnvError, match="no numba kernel"):
-        native_class("rllab/MountainCar-v0")(num_envs=1, backend="numba")
-    assert native_class("rllab/MountainCar-v0")(num_envs=1).backend == "numpy"
+        no_kernel(num_envs=1, backend="numba")
+    assert no_kernel(num_envs=1).backend == "numpy"
     monkeypatch.setattr(base, "numba_kernels", lambda: None)  # as without numba
     assert cls(num_envs=2).backend == "numpy"
     with pytest.raises(EnvError, match=r"pip install policylab\[fast\]"):

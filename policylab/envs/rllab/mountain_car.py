@@ -1,46 +1,72 @@
-"""rllab's Box2D Mountain Car (Duan et al. 2016), simulated by the ``Box2D`` package itself.
+"""rllab's Box2D Mountain Car (Duan et al. 2016), with Box2D's contact step ported (float64).
 
 The model (rllab ``envs/box2d/models/mountain_car.xml.mako``): a 0.4 × 0.2 m box of density 5
-(0.4 kg), friction 0.0005, starts at (0, 0.05) on a static chain of 201 vertices
-``y = 1 + sin((2x/W − 0.5)π)`` for x ∈ [−W/2, W/2] (track width W = 4, height 1: a valley
-0 … 2 m deep), gravity (0, −10), time step 0.05 s, 8 + 3 iterations. A force u ∈ [−1, 1] N pushes
-along the car's own x axis through its centre. Observation (x, ẋ) of the car's centre; reward
-after the step ``−1 + y`` (the centre's height); ends when ``x ≥ 0.6`` or ``|x| ≥ 2``; reset puts
-the car back at (0, 0.05), at rest, with ẋ ~ U(−1, 1). The start pose overlaps the track by
-0.05 m, so the first steps' contact impulses push the car up and it hops.
+(0.4 kg, I = m (0.4² + 0.2²) / 12), friction 0.0005, starts at (0, 0.05) on a static chain of 201
+vertices ``y = 1 + sin((2x/W − 0.5)π)`` for x ∈ [−W/2, W/2] (track width W = 4, height 1: a
+valley 0 … 2 m deep; chain friction 0.2, mixed √(0.0005 · 0.2) = 0.01), gravity (0, −10), time
+step 0.05 s, 8 + 3 iterations. A force u ∈ [−1, 1] N pushes along the car's own x axis through
+its centre. Observation (x, ẋ) of the car's centre; reward after the step ``−1 + y`` (the
+centre's height); ends when ``x ≥ 0.6`` or ``|x| ≥ 2``; reset puts the car back at (0, 0.05), at
+rest, with ẋ ~ U(−1, 1). The start pose overlaps the track by 0.05 m, so the first steps' contact
+impulses push the car up and it hops.
 
-Why Box2D and not a NumPy port. Unlike the cart-poles and the acrobot (joints only), this car
-moves by contact: each step Box2D's broad phase pairs the box with the chain edges whose fattened
-bounding boxes overlap it (usually 1–3 of the 200), ``b2CollideEdgeAndPolygon`` builds a
-one- or two-point manifold per edge with the chain's ghost-vertex rules, and the contact solver
-runs normal and friction impulses (friction √(0.0005 · 0.2) = 0.01, a block solver for two-point
-manifolds, warm-started per manifold point) and a Baumgarte position pass. The car rocks on its
-corners in the valley and leaves the track at speed, so a smooth "box on a curve" model does not
-follow it, and matching it to float precision would mean porting the collision routine, the
-contact solver and the broad phase's pair order. So each copy is its own Box2D world stepped in a
-Python loop (measured ~30 µs per Box2D step on the test machine; see ``docs/envs.md``).
+The car moves by contact, so the step is Box2D's contact pipeline for this one case, ported in
+:mod:`policylab.envs.rllab._contact`: broad phase (fat AABBs, displacement prediction), the
+edge-polygon collider with the chain's ghost vertices, contact persistence and warm starting by
+feature id, the sequential-impulse solver with friction and the two-point block solver, speed
+clamps, the Baumgarte position passes, sleeping, and continuous collision (TOI sub-steps, which
+do fire here: in about 1 step in 100 under random actions, e.g. in the hop and on landings).
 
-Exact state. A Box2D world cannot be written back (its contacts and their warm-start impulses
-are internal), so every copy's world is rebuilt at each reset (rllab keeps one world for all
-episodes; the only difference is that a new episode's first contacts start without warm-start
-impulses, which rllab's SI variant also does) and ``set_state`` rebuilds the world of each copy
-and replays the episode's executed actions from its saved start: Box2D is
-deterministic, so the replayed world is the one that was saved, bit for bit (checked on restore);
-``subset`` hands the copies' worlds over and replays them only if the parent is stepped again.
+Fidelity (measured against the ``Box2D`` package, ``tests/unit/test_rllab_mountain_car.py``):
+one step from Box2D's exact state (pose, velocities, fat AABB, contacts with their impulses)
+lands within 3e-4 of Box2D's next state (median 2e-6: Box2D computes in float32). Free-running
+from the same start under the same actions, those differences are amplified where the car rocks
+between its corners or bounces on a steep flank: over 50 steps 9 runs in 10 stay within
+(1e-4 m, 1e-3 rad/s), the worst of 120 (a fast run on the narrowest track) within 7 mm in x
+but 1.2 rad/s in ω (:data:`TRAJECTORY_TOL`, :data:`TRAJECTORY_TOL_P90`).
+
+Exact state. Each copy's contact state (fat AABB, contact list, per contact its manifold's point
+count, feature ids and accumulated impulses) is part of the env state, so ``get_state`` /
+``set_state`` / ``subset`` are exact. Every reset builds a fresh world for that copy (no contacts,
+no warm start), as the Box2D-backed version did (rllab keeps one world across episodes: its first
+contacts of an episode may start warm; rllab's SI variant rebuilds the world as here).
+
+Backends: ``"numpy"`` runs the plain-Python reference of :mod:`~policylab.envs.rllab._contact`
+copy by copy (about 3 ms per copy-step); ``"numba"`` (default where numba is installed) runs the
+same source compiled, with the same floats.
 """
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Any, ClassVar
 
 import numpy as np
 
-from policylab.envs.rllab import box2d_models as bm
+from policylab.envs.rllab import _contact as ct
 from policylab.envs.rllab.base import RllabVectorEnv
 from policylab.errors import EnvError
 
 GOAL_X, MAX_X = 0.6, 2.0
 HEIGHT_BONUS = 1.0
+# |native − Box2D| of (x, y, angle, ẋ, ẏ, ω) (m, rad, m/s, rad/s) over 50 steps from the same
+# start under the same actions, 120 runs (tests/unit/test_rllab_mountain_car.py): the worst run
+# (tolerance ~2x its measured (7e-3, 3e-3, 0.06, 0.12, 0.53, 1.2)) and the 90th percentile of
+# the runs (~10x its measured (1e-4, 3e-5, 3e-4, 2e-4, 1e-4, 1e-3)); one step from Box2D's
+# exact state: 3x the worst measured 3e-4
+TRAJECTORY_TOL = (0.02, 0.01, 0.15, 0.3, 1.0, 2.5)
+TRAJECTORY_TOL_P90 = (1e-3, 3e-4, 3e-3, 2e-3, 1e-3, 1e-2)
+ONE_STEP_TOL = 1e-3
+
+# contact-state arrays per copy: name -> (shape after N, dtype)
+_CONTACT = {
+    "fat": ((4,), np.float64),  # the car's fat AABB: lower x, lower y, upper x, upper y
+    "order": ((ct.NE,), np.int64),  # the contact list, head first (edge indices)
+    "ncon": ((), np.int64),  # its length
+    "npts": ((ct.NE,), np.int64),  # per edge: manifold point count
+    "cid": ((ct.NE, 2), np.int64),  # per edge and point: contact feature id (b2ContactID.key)
+    "cimp": ((ct.NE, 4), np.float64),  # per edge: normal impulses (2), tangent impulses (2)
+}
 
 
 class MountainCarVectorEnv(RllabVectorEnv):
@@ -50,111 +76,78 @@ class MountainCarVectorEnv(RllabVectorEnv):
     nominal_params = (4.0,)
     # rllab's mountain_car.xml.mako with noise: track_width = 4 + U(−1, 1)
     param_ranges: ClassVar[dict[str, tuple[float, float]]] = {"track_width": (3.0, 5.0)}
-    body_names = ("x", "y", "angle", "x_dot", "y_dot", "omega")
+    body_names = ("x", "y", "angle", "x_dot", "y_dot", "omega", "sleep_time")
     obs_size = 2
     position_obs = (0,)
     act_high = 1.0
+    has_kernels = True
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.backend == "numba" and ct.compiled() is None:
+            if kwargs.get("backend") == "numba":
+                raise EnvError("the numba contact kernels could not be compiled; pass "
+                               "backend='numpy'")
+            self.backend = "numpy"
 
     def _alloc(self, n: int) -> None:
         super()._alloc(n)
-        self.models: list[bm.Model | None] = [None] * n
-        self._actions: list[list[float]] = [[] for _ in range(n)]  # executed, this episode
-        self._start = np.zeros((len(self.state_names), n))  # each copy's episode start
+        for name, (shape, dtype) in _CONTACT.items():
+            setattr(self, f"_{name}", np.zeros((n, *shape), dtype=dtype))
+
+    def _mod(self) -> ModuleType:
+        """The contact code: compiled (numba backend) or the plain reference."""
+        if self.backend == "numba":
+            mod = ct.compiled()
+            if mod is not None:
+                return mod
+        return ct
 
     def _initial_bodies(self, rng: np.random.Generator, params: np.ndarray) -> np.ndarray:
         xvel = float(rng.uniform(-1.0, 1.0))
-        return np.array([0.0, 0.05, 0.0, xvel, 0.0, 0.0])
+        return np.array([0.0, ct.START_Y, 0.0, xvel, 0.0, 0.0, 0.0])
 
     def _on_reset(self, idx: np.ndarray) -> None:
         super()._on_reset(idx)
-        for i in idx:
-            self._start[:, i] = self.state[:, i]
-            self.models[i] = self._build(self.state[:, i])
-            self._actions[i] = []
-            self.state[:, i] = self._read(self.models[i], self.state[0, i])
-
-    @staticmethod
-    def _build(col: np.ndarray) -> bm.Model:
-        """A fresh world for one copy, the car placed as rllab's reset places it."""
-        m = bm.mountain_car(float(col[0]))
-        cart = m.bodies["cart"]
-        cart.position = (float(col[1]), float(col[2]))
-        cart.angle = float(col[3])
-        cart.linearVelocity = (float(col[4]), float(col[5]))
-        cart.angularVelocity = float(col[6])
-        return m
-
-    @staticmethod
-    def _read(m: bm.Model, width: float) -> np.ndarray:
-        cart = m.bodies["cart"]
-        (x, y), (vx, vy) = cart.position, cart.linearVelocity
-        return np.array([width, x, y, cart.angle, vx, vy, cart.angularVelocity])
+        # a fresh world per reset copy: no contacts yet, the creation fat AABB, first pairs
+        self._mod().reset_copies(self.state, self._fat, self._order, self._ncon, self._npts,
+                                 self._cid, self._cimp, np.asarray(idx, dtype=np.int64))
 
     def _physics(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s = self.state
-        for i in range(self.num_envs):
-            m = self.models[i]
-            if m is None:  # handed to a subset(): rebuild this copy's world
-                m = self.models[i] = self._own_model(i)
-            a = float(u[i])
-            bm.push(m, "cart", a)
-            bm.step(m)
-            self._actions[i].append(a)
-            s[:, i] = self._read(m, s[0, i])
-        x = s[1]
-        done = (x >= GOAL_X) | (np.abs(x) >= MAX_X)
-        return -1.0 + HEIGHT_BONUS * s[2], done
+        n = self.num_envs
+        rew, done = np.empty(n), np.empty(n, dtype=bool)
+        self._mod().physics(self.state, self._fat, self._order, self._ncon, self._npts,
+                            self._cid, self._cimp, np.ascontiguousarray(u, dtype=np.float64),
+                            GOAL_X, MAX_X, rew, done)
+        return rew, done
+
+    def _kernel_step(self, u: np.ndarray, horizon: int, rew: np.ndarray, term: np.ndarray,
+                     trunc: np.ndarray, obs: np.ndarray) -> int:
+        u = np.minimum(np.maximum(u, -self.act_high), self.act_high)
+        rew[:], term[:] = self._physics(u)
+        self.steps += 1
+        trunc[:] = False if horizon < 0 else self.steps >= horizon
+        obs[:] = self._full_obs(self.state)[:, self._obs_idx]
+        return int(np.count_nonzero(term | trunc))
 
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
         return state[[1, 4]].T
 
-    # --- exact state: rebuild and replay -------------------------------------------------------
-    def _replay(self, start: np.ndarray, actions: list[float]) -> bm.Model:
-        m = self._build(start)
-        for a in actions:
-            bm.push(m, "cart", a)
-            bm.step(m)
-        return m
-
-    def get_state_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays, meta = super().get_state_arrays()
-        meta["episode_start"] = self._start.tolist()  # 2-D: kept out of the (N,) extras
-        meta["episode_actions"] = [list(a) for a in self._actions]
-        return arrays, meta
+    # --- exact state: the contact arrays are (N, ...) extras ------------------------------------
+    def _extra_state(self) -> dict[str, np.ndarray]:
+        extra = super()._extra_state()
+        for name in _CONTACT:
+            extra[name] = getattr(self, f"_{name}").copy()
+        return extra
 
     def set_state_arrays(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-        if "episode_start" not in meta:
+        missing = [k for k in _CONTACT if k not in arrays]
+        if missing:
             raise EnvError(
-                "the saved MountainCar state has no episode_start/episode_actions; restore a "
-                "state saved by the same env class"
+                f"the saved MountainCar state has no {', '.join(missing)} (saved by an older "
+                "Box2D-backed version?); restore a state saved by this version"
             )
-        super().set_state_arrays(arrays, meta)
-        self._start = np.array(meta["episode_start"], dtype=np.float64).reshape(self._start.shape)
-        self._actions = [list(map(float, a)) for a in meta["episode_actions"]]
-        for i in range(self.num_envs):
-            self.models[i] = m = self._replay(self._start[:, i], self._actions[i])
-            if not np.array_equal(self._read(m, self._start[0, i]), self.state[:, i]):
-                raise EnvError(
-                    f"replaying copy {i}'s episode did not reproduce its saved state; the "
-                    "state was saved by a different Box2D version or modified"
-                )
-
-    def subset(self, idx: np.ndarray) -> MountainCarVectorEnv:
-        """The copies ``idx`` as their own env; their Box2D worlds move to it.
-
-        This env gets those copies' worlds back by replay only if it is stepped again, so
-        population evaluation (which drops the parent) pays nothing for the split.
-        """
-        idx = np.asarray(idx, dtype=np.int64)
-        new = super().subset(idx)
-        assert isinstance(new, MountainCarVectorEnv)
-        new._start = self._start[:, idx].copy()
-        new._actions = [list(self._actions[i]) for i in idx]
-        new.models = [self._own_model(int(i)) for i in idx]
-        for i in idx:
-            self.models[i] = None  # handed over: rebuilt by replay if this env steps again
-        return new
-
-    def _own_model(self, i: int) -> bm.Model:
-        m = self.models[i]
-        return self._replay(self._start[:, i], self._actions[i]) if m is None else m
+        super().set_state_arrays({k: v for k, v in arrays.items() if k not in _CONTACT}, meta)
+        for name, (shape, dtype) in _CONTACT.items():
+            setattr(self, f"_{name}",
+                    np.array(arrays[name], dtype=dtype).reshape(self.num_envs, *shape))
