@@ -298,7 +298,7 @@ _sincos = njit(cache=True, inline="always", error_model="numpy")(sincos)
 # reference runs all copies: corrections × active (1 or 0), until none of them is active.
 # ``error_model="numpy"``: a division by zero gives inf as in NumPy (no exception branch).
 AC_GROUP, AC_PGROUP = 16, 8
-(_ELL, _M, _I, _H, _MOTOR, _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2,
+(_ELL, _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2, _M, _I, _H, _MOTOR,
  _EX, _EY, _SX, _SY, _B11, _B12, _B22, _CC1, _CC2, _EAX, _EAY, _F1, _F2, _RBX, _RBY,
  _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _ACT, _REW, _S1, _CO1, _S2, _CO2,
  _NS) = range(0, 47 * AC_GROUP, AC_GROUP)
@@ -489,20 +489,21 @@ def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w):  # noqa: ANN001, ANN202
     """``AcrobotVectorEnv._physics`` (both Box2D steps) for copies ``i0 .. i1 - 1``, then the
     reward and sin / cos of both angles (rows _REW, _S1 .. _CO2 of ``w``)."""
     nb = i1 - i0
+    for r in range(13):  # rows of s and w in the same order: ℓ, then the bodies
+        for k in range(nb):
+            w[r * AC_GROUP + k] = s[r, i0 + k]
     for k in range(nb):
         i = i0 + k
-        ell = s[0, i]
-        w[_ELL + k] = ell
+        w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k] = ex_[i], ey_[i], sx_[i], sy_[i]
+        w[_MOTOR + k] = AC_DT * u[i]
+    for r in range(0, _SY + AC_GROUP, AC_GROUP):
+        for k in range(nb, AC_GROUP):
+            w[r + k] = w[r]
+    for k in range(AC_GROUP):
+        ell = w[_ELL + k]
         w[_M + k] = 1.0 / (AC_DENSITY * AC_WIDTH * ell)
         w[_I + k] = 1.0 / (AC_DENSITY * AC_WIDTH * ell * (ell * ell + AC_WIDTH * AC_WIDTH) / 12.0)
         w[_H + k] = 0.5 * ell
-        w[_MOTOR + k] = AC_DT * u[i]
-        for r in range(12):
-            w[_C1X + r * AC_GROUP + k] = s[1 + r, i]
-        w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k] = ex_[i], ey_[i], sx_[i], sy_[i]
-    for k in range(nb, AC_GROUP):
-        for r in range(0, _SY + AC_GROUP, AC_GROUP):
-            w[r + k] = w[r]
     for _sub in range(AC_FRAME_SKIP):
         _acrobot_velocities(w)
         _acrobot_positions(w)
@@ -511,10 +512,11 @@ def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w):  # noqa: ANN001, ANN202
         s2, co2 = _sincos(w[_A2 + k])
         w[_REW + k] = -_tip_distance(w[_ELL + k], w[_C2X + k], w[_C2Y + k], co2, s2)
         w[_S1 + k], w[_CO1 + k], w[_S2 + k], w[_CO2 + k] = s1, co1, s2, co2
+    for r in range(1, 13):
+        for k in range(nb):
+            s[r, i0 + k] = w[r * AC_GROUP + k]
     for k in range(nb):
         i = i0 + k
-        for r in range(12):
-            s[1 + r, i] = w[_C1X + r * AC_GROUP + k]
         ex_[i], ey_[i], sx_[i], sy_[i] = w[_EX + k], w[_EY + k], w[_SX + k], w[_SY + k]
 
 

@@ -11,11 +11,12 @@ Method. Cody–Waite reduction by π/2: ``n = rint(x · 2/π)`` (the 1.5·2⁵²
 even), ``y = x − n·π/2`` with π/2 split as ``P1 + P2 + P3`` (P1, P2 of 33 significant bits, so
 ``n·P1`` and ``n·P2`` are exact for ``|n| < 2²⁰``, ``x − n·P1`` is exact by Sterbenz), the
 rounding error of ``− n·P2`` kept by TwoSum and carried with ``− n·P3`` as a tail ``yt``; then
-Taylor polynomials on ``|y| ≤ π/4``: sin through y¹⁷, cos through y¹⁶ (truncation below
-2e-19 relative), each with the tail's first-order term, and the quadrant ``n mod 4`` picks and
-signs them by exact multiplications by 0, 1 and −1. Against ``math.sin`` / ``math.cos`` (glibc,
-itself within 1 ulp) it stays within 1 ulp for ``|x| ≤ 1e5`` (``tests/unit/test_rllab_sincos.py``);
-beyond ``|x| ≈ 1.6e6`` the products ``n·P1`` are no longer exact and the error grows (the angle
+Taylor polynomials on ``|y| ≤ π/4``, evaluated by Estrin's scheme (short dependency chains):
+sin through y¹⁷, cos through y¹⁶ (truncation below 2e-19 relative), each with the tail's
+first-order term; the quadrant ``n mod 4`` picks and signs them by exact multiplications by 0, 1
+and −1. Against the exact values (200-bit mpmath) it stays within 1 ulp for ``|x| ≤ 1e5``
+(0.83 ulp the worst seen; glibc's ``sin`` 0.51; ``tests/unit/test_rllab_sincos.py``); beyond
+``|x| ≈ 1.6e6`` the products ``n·P1`` are no longer exact and the error grows (the angle
 itself is then only known to ~1e-10 rad). NaN and ±inf give NaN.
 """
 
@@ -52,13 +53,15 @@ def sincos(x: Any) -> tuple[Any, Any]:
     y = r + c
     yt = (r - y) + c  # y + yt = x − n·π/2 to ~1e-32 relative
     z = y * y
-    ps = S11 + z * (S13 + z * (S15 + z * S17))
-    ps = S3 + z * (S5 + z * (S7 + z * (S9 + z * ps)))
+    # the polynomials in z by Estrin's scheme (short dependency chains: the kernel is latency-bound)
+    z2 = z * z
+    z4 = z2 * z2
+    ps = ((S3 + z * S5) + z2 * (S7 + z * S9)) + z4 * ((S11 + z * S13) + z2 * (S15 + z * S17))
     sn = y + (yt + y * z * ps)  # sin(y + yt) ≈ sin y + yt
-    pc = C4 + z * (C6 + z * (C8 + z * (C10 + z * (C12 + z * (C14 + z * C16)))))
+    pc = ((C4 + z * C6) + z2 * (C8 + z * C10)) + z4 * ((C12 + z * C14) + z2 * C16)
     hz = 0.5 * z
     w = 1.0 - hz
-    cs = w + (((1.0 - w) - hz) + (z * z * pc - y * yt))  # cos(y + yt) ≈ cos y − y·yt
+    cs = w + (((1.0 - w) - hz) + (z2 * pc - y * yt))  # cos(y + yt) ≈ cos y − y·yt
     # quadrant q = n mod 4: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s)
     q = n - 4.0 * np.floor(n * 0.25)
     hi = np.floor(q * 0.5)
