@@ -18,6 +18,9 @@ and −1. Against the exact values (200-bit mpmath) it stays within 1 ulp for ``
 (0.83 ulp the worst seen; glibc's ``sin`` 0.51; ``tests/unit/test_rllab_sincos.py``); beyond
 ``|x| ≈ 1.6e6`` the products ``n·P1`` are no longer exact and the error grows (the angle
 itself is then only known to ~1e-10 rad). NaN and ±inf give NaN.
+
+Numba's cache of the kernels that inline this function is keyed on ``_kernels.py``'s text, not
+this file's: a change here must bump ``_kernels._TRIG_REV``.
 """
 
 from __future__ import annotations
