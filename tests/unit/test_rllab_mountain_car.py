@@ -59,7 +59,8 @@ def _box2d_state(m: object) -> tuple:
 def _native_step(mod: object, width: float, st: np.ndarray, contact: tuple, u: float) -> int:
     fat, order, ncon, npts, cid, cimp = contact
     scratch = (np.zeros((ct.NE, ct.MF_COLS)), np.zeros((ct.NE, ct.VC_COLS)),
-               np.zeros((ct.NE, 5)), np.zeros(ct.NE, np.int64), np.zeros(6))
+               np.zeros((ct.NE, 5)), np.zeros(ct.NE, np.int64), np.zeros(6), np.zeros(26),
+               np.zeros((3, 7)), np.zeros((2, 3), np.int64))
     return mod.step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, *scratch)
 
 

@@ -264,16 +264,15 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
             lox, loy, upx, upy = n1x, n1y, n1x, n1y
     nx, ny = (n1x, n1y) if front else (-n1x, -n1y)
     radius = 2.0 * POLYGON_RADIUS
-    # the box in the edge's (world) frame
-    bvx = np.empty(4)
-    bvy = np.empty(4)
-    bnx = np.empty(4)
-    bny = np.empty(4)
-    for i in range(4):
-        bvx[i] = c * _PVX[i] - s * _PVY[i] + px
-        bvy[i] = s * _PVX[i] + c * _PVY[i] + py
-        bnx[i] = c * _PNX[i] - s * _PNY[i]
-        bny[i] = s * _PNX[i] + c * _PNY[i]
+    # the box in the edge's (world) frame (tuples: no allocation in the compiled code)
+    bvx = (c * _PVX[0] - s * _PVY[0] + px, c * _PVX[1] - s * _PVY[1] + px,
+           c * _PVX[2] - s * _PVY[2] + px, c * _PVX[3] - s * _PVY[3] + px)
+    bvy = (s * _PVX[0] + c * _PVY[0] + py, s * _PVX[1] + c * _PVY[1] + py,
+           s * _PVX[2] + c * _PVY[2] + py, s * _PVX[3] + c * _PVY[3] + py)
+    bnx = (c * _PNX[0] - s * _PNY[0], c * _PNX[1] - s * _PNY[1],
+           c * _PNX[2] - s * _PNY[2], c * _PNX[3] - s * _PNY[3])
+    bny = (s * _PNX[0] + c * _PNY[0], s * _PNX[1] + c * _PNY[1],
+           s * _PNX[2] + c * _PNY[2], s * _PNX[3] + c * _PNY[3])
     # edge axis
     edge_sep = FLT_MAX
     for i in range(4):
@@ -371,9 +370,11 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
 
 
 @kernel
-def update_contact(width, k, px, py, ang, npts, cid, cimp, mf):  # noqa: ANN001, ANN201
-    """b2Contact::Update for edge ``k`` (per-copy rows): new manifold, impulses matched by id."""
-    c, s = math.cos(ang), math.sin(ang)
+def update_contact(width, k, px, py, c, s, npts, cid, cimp, mf):  # noqa: ANN001, ANN201
+    """b2Contact::Update for edge ``k`` (per-copy rows): new manifold, impulses matched by id.
+
+    (c, s): the car's rotation at angle a, ``(cos a, sin a)`` (b2Rot::Set).
+    """
     old_n = npts[k]
     o0, o1 = cid[k, 0], cid[k, 1]
     on0, on1, ot0, ot1 = cimp[k, 0], cimp[k, 1], cimp[k, 2], cimp[k, 3]
@@ -748,13 +749,13 @@ def _edge_vertex(ev, i):  # noqa: ANN001, ANN202
 
 
 @kernel
-def _distance(ev, px, py, c, s, cache):  # noqa: ANN001, ANN202, C901, PLR0912, PLR0915
+def _distance(ev, px, py, c, s, cache, sv, save):  # noqa: ANN001, ANN202, C901, PLR0912, PLR0915
     """b2Distance (no radii) between edge ``ev`` (world) and the box at (px, py, c, s).
 
     ``cache``: [count, metric, iA0, iB0, iA1, iB1, iA2, iB2], read and written as Box2D's
-    b2SimplexCache. Returns the distance of the witness points.
+    b2SimplexCache. ``sv`` (3, 7): scratch for the simplex vertices (wA, wB, a, iA, iB);
+    ``save`` (2, 3) int. Returns the distance of the witness points.
     """
-    sv = np.empty((3, 7))  # per simplex vertex: wAx, wAy, wBx, wBy, a, iA, iB
     count = int(cache[0])
     for i in range(count):
         ia, ib = int(cache[2 + 2 * i]), int(cache[3 + 2 * i])
@@ -782,8 +783,7 @@ def _distance(ev, px, py, c, s, cache):  # noqa: ANN001, ANN202, C901, PLR0912, 
         sv[0, 3] = s * _PVX[0] + c * _PVY[0] + py
         sv[0, 4], sv[0, 5], sv[0, 6] = 1.0, 0.0, 0.0
         count = 1
-    save_a = np.empty(3, dtype=np.int64)
-    save_b = np.empty(3, dtype=np.int64)
+    save_a, save_b = save[0], save[1]
     it = 0
     while it < 20:
         save_count = count
@@ -921,9 +921,9 @@ def _sweep_xf(sw, t):  # noqa: ANN001, ANN202
 
 
 @kernel
-def _sep_eval(ftype, axx, axy, lpx, lpy, ev, sw, ia, ib, t):  # noqa: ANN001, ANN202
+def _sep_eval(ftype, axx, axy, lpx, lpy, ev, sw, xf, ia, ib, t):  # noqa: ANN001, ANN202
     """b2SeparationFunction::Evaluate (A: the edge, identity frame; B: the box's sweep)."""
-    px, py, c, s = _sweep_xf(sw, t)
+    px, py, c, s = _xf_at(sw, xf, t)
     if ftype == 0:  # points
         ax, ay = _edge_vertex(ev, ia)
         bx = c * _PVX[ib] - s * _PVY[ib] + px
@@ -940,9 +940,9 @@ def _sep_eval(ftype, axx, axy, lpx, lpy, ev, sw, ia, ib, t):  # noqa: ANN001, AN
 
 
 @kernel
-def _sep_min(ftype, axx, axy, lpx, lpy, ev, sw, t):  # noqa: ANN001, ANN202
+def _sep_min(ftype, axx, axy, lpx, lpy, ev, sw, xf, t):  # noqa: ANN001, ANN202
     """b2SeparationFunction::FindMinSeparation: (separation, indexA, indexB)."""
-    px, py, c, s = _sweep_xf(sw, t)
+    px, py, c, s = _xf_at(sw, xf, t)
     if ftype == 0:
         ia = 0 if ev[0] * axx + ev[1] * axy >= ev[2] * axx + ev[3] * axy else 1
         ib = _support_box(c * -axx + s * -axy, -s * -axx + c * -axy)
@@ -953,30 +953,99 @@ def _sep_min(ftype, axx, axy, lpx, lpy, ev, sw, t):  # noqa: ANN001, ANN202
         nx, ny = c * axx - s * axy, s * axx + c * axy
         ib = -1
         ia = 0 if ev[0] * -nx + ev[1] * -ny >= ev[2] * -nx + ev[3] * -ny else 1
-    return _sep_eval(ftype, axx, axy, lpx, lpy, ev, sw, ia, ib, t), ia, ib
+    return _sep_eval(ftype, axx, axy, lpx, lpy, ev, sw, xf, ia, ib, t), ia, ib
 
 
 @kernel
-def time_of_impact(ev, sw):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
-    """b2TimeOfImpact of the box's sweep ``sw`` against edge ``ev``: (touching, t).
+def normalized_sweep(sw, swn, xf):  # noqa: ANN001, ANN201
+    """b2Sweep::Normalize of ``sw`` into ``swn``; ``xf`` gets its transforms at t = 0 and 1."""
+    two_pi = 2.0 * math.pi
+    d = two_pi * math.floor(sw[2] / two_pi)
+    swn[0], swn[1], swn[2] = sw[0], sw[1], sw[2] - d
+    swn[3], swn[4], swn[5] = sw[3], sw[4], sw[5] - d
+    xf[0], xf[1], xf[2], xf[3] = _sweep_xf(swn, 0.0)
+    xf[4], xf[5], xf[6], xf[7] = _sweep_xf(swn, 1.0)
 
+
+@kernel
+def _point_segment_distance(px, py, ax, ay, bx, by):  # noqa: ANN001, ANN202
+    ex, ey = bx - ax, by - ay
+    ee = ex * ex + ey * ey
+    t = 0.0 if ee <= 0.0 else min(max(((px - ax) * ex + (py - ay) * ey) / ee, 0.0), 1.0)
+    dx, dy = px - (ax + t * ex), py - (ay + t * ey)
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@kernel
+def surely_apart(ev, swn, xf):  # noqa: ANN001, ANN201
+    """True if no pose of the (normalized) sweep brings the car's core within TOI's target.
+
+    Two lower bounds of the core-to-edge distance over the sweep: (1) the core lies within
+    R = |(hx, hy)| of its centre, whose path is the segment c0 → c1: the distance between that
+    segment and the edge, less R; (2) the centre's distance to the edge's line changes linearly
+    along the path, and the core's half-extent across the line, h(a) = hx |n·x̂| + hy |n·ŷ|, is
+    R-Lipschitz in the angle: if the path stays on one side, min |d| − (h₀ + h₁ + R |Δa|) / 2.
+    Above target + tolerance (+ 1 µm for rounding) b2TimeOfImpact cannot report touching: each
+    distance it computes, and each separation it evaluates along an axis from a closest-feature
+    pair, is at least the true distance at that time. SolveTOI then gets alpha = 1 from it, as
+    from this test, which only spares the GJK and root-finder work for the contacts of the edges
+    the car is not about to hit (most of the fat AABB's).
+    """
+    limit = max(LINEAR_SLOP, 2.0 * POLYGON_RADIUS - 3.0 * LINEAR_SLOP) + 0.25 * LINEAR_SLOP + 1e-6
+    radius = math.sqrt(HX * HX + HY * HY)
+    ax, ay, bx, by = ev[0], ev[1], ev[2], ev[3]
+    cx, cy, dx, dy = swn[0], swn[1], swn[3], swn[4]
+    # (2) the edge's line
+    ux, uy, _ = _normalize(-(by - ay), bx - ax)
+    d0 = (cx - ax) * ux + (cy - ay) * uy
+    d1 = (dx - ax) * ux + (dy - ay) * uy
+    if d0 * d1 > 0.0:
+        h0 = HX * abs(ux * xf[2] + uy * xf[3]) + HY * abs(-ux * xf[3] + uy * xf[2])
+        h1 = HX * abs(ux * xf[6] + uy * xf[7]) + HY * abs(-ux * xf[7] + uy * xf[6])
+        half = 0.5 * (h0 + h1 + radius * abs(swn[5] - swn[2]))
+        if min(abs(d0), abs(d1)) - half > limit:
+            return True
+    # (1) the centre's path
+    o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    if o1 * o2 <= 0.0 and o3 * o4 <= 0.0:
+        return False  # the centre's path crosses (or touches) the edge
+    dist = min(_point_segment_distance(cx, cy, ax, ay, bx, by),
+               _point_segment_distance(dx, dy, ax, ay, bx, by),
+               _point_segment_distance(ax, ay, cx, cy, dx, dy),
+               _point_segment_distance(bx, by, cx, cy, dx, dy))
+    return dist - radius > limit
+
+
+@kernel
+def _xf_at(swn, xf, t):  # noqa: ANN001, ANN202
+    """_sweep_xf(swn, t), read from ``xf`` at t = 0 and 1 (the same floats)."""
+    if t == 0.0:
+        return xf[0], xf[1], xf[2], xf[3]
+    if t == 1.0:
+        return xf[4], xf[5], xf[6], xf[7]
+    return _sweep_xf(swn, t)
+
+
+@kernel
+def time_of_impact(ev, swn, xf, cache, sv, save):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
+    """b2TimeOfImpact of the box's normalized sweep ``swn`` against edge ``ev``: (touching, t).
+
+    ``xf``, ``cache``, ``sv``, ``save``: see :func:`normalized_sweep` and :func:`_distance`.
     Only the touching state matters to SolveTOI (the others give alpha = 1).
     """
-    two_pi = 2.0 * math.pi
-    d = two_pi * math.floor(sw[2] / two_pi)  # b2Sweep::Normalize
-    swn = np.empty(6)
-    swn[0], swn[1], swn[2], swn[3], swn[4], swn[5] = sw[0], sw[1], sw[2] - d, sw[3], sw[4], \
-        sw[5] - d
     t_max = 1.0
     total_radius = 2.0 * POLYGON_RADIUS
     target = max(LINEAR_SLOP, total_radius - 3.0 * LINEAR_SLOP)
     tol = 0.25 * LINEAR_SLOP
     t1 = 0.0
-    cache = np.zeros(8)
+    cache[0] = 0.0
     it = 0
     while True:
-        px, py, c, s = _sweep_xf(swn, t1)
-        dist = _distance(ev, px, py, c, s, cache)
+        px, py, c, s = _xf_at(swn, xf, t1)
+        dist = _distance(ev, px, py, c, s, cache, sv, save)
         if dist <= 0.0:
             return False, 0.0  # overlapped
         if dist < target + tol:
@@ -1017,13 +1086,13 @@ def time_of_impact(ev, sw):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
         t2 = t_max
         push_back = 0
         while True:
-            s2, ia, ib = _sep_min(ftype, axx, axy, lpx, lpy, ev, swn, t2)
+            s2, ia, ib = _sep_min(ftype, axx, axy, lpx, lpy, ev, swn, xf, t2)
             if s2 > target + tol:
                 return False, t_max  # separated
             if s2 > target - tol:
                 t1 = t2
                 break
-            s1 = _sep_eval(ftype, axx, axy, lpx, lpy, ev, swn, ia, ib, t1)
+            s1 = _sep_eval(ftype, axx, axy, lpx, lpy, ev, swn, xf, ia, ib, t1)
             if s1 < target - tol:
                 return False, t1  # failed
             if s1 <= target + tol:
@@ -1036,14 +1105,14 @@ def time_of_impact(ev, sw):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
                 else:
                     t = 0.5 * (a1 + a2)
                 root_it += 1
-                sv = _sep_eval(ftype, axx, axy, lpx, lpy, ev, swn, ia, ib, t)
-                if abs(sv - target) < tol:
+                st = _sep_eval(ftype, axx, axy, lpx, lpy, ev, swn, xf, ia, ib, t)
+                if abs(st - target) < tol:
                     t2 = t
                     break
-                if sv > target:
-                    a1, s1 = t, sv
+                if st > target:
+                    a1, s1 = t, st
                 else:
-                    a2, s2 = t, sv
+                    a2, s2 = t, st
                 if root_it == 50:
                     break
             push_back += 1
@@ -1071,11 +1140,13 @@ def _island(order, n, npts, tscr, isl):  # noqa: ANN001, ANN202
 
 
 @kernel
-def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, sw):  # noqa: ANN001, ANN202, C901, PLR0912, PLR0915
+def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, sw, tk, sv,
+               save):  # noqa: ANN001, ANN202, C901, PLR0912, PLR0915
     """b2World::SolveTOI for the car (``st`` = [x, y, a, vx, vy, w]); returns the contact count.
 
     ``sw`` holds the car's sweep [c0x, c0y, a0, cx, cy, a] (pose at the step's start, at its
-    end); the track is static, so only the car's sweep advances.
+    end); the track is static, so only the car's sweep advances. ``tk`` (26,), ``sv`` (3, 7),
+    ``save`` (2, 3) int: scratch of the TOI queries.
     """
     n = ncon
     alpha0 = 0.0
@@ -1083,10 +1154,11 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
         k = order[j]
         tscr[k, _TFLAG], tscr[k, _TVAL], tscr[k, _TCOUNT] = 0.0, 1.0, 0.0
         tscr[k, _TEN], tscr[k, _TISL] = 1.0, 0.0
-    ev = np.empty(4)
+    ev, swn, xf, cache = tk[0:4], tk[4:10], tk[10:18], tk[18:26]
     while True:
         min_k = -1
         min_alpha = 1.0
+        normalized_sweep(sw, swn, xf)
         for j in range(n):
             k = order[j]
             if tscr[k, _TEN] == 0.0 or tscr[k, _TCOUNT] > MAX_SUB_STEPS:
@@ -1096,8 +1168,11 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
             else:
                 ev[0], ev[1] = vertex_x(width, k), _VY[k]
                 ev[2], ev[3] = vertex_x(width, k + 1), _VY[k + 1]
-                touching, beta = time_of_impact(ev, sw)
-                alpha = min(alpha0 + (1.0 - alpha0) * beta, 1.0) if touching else 1.0
+                alpha = 1.0
+                if not surely_apart(ev, swn, xf):
+                    touching, beta = time_of_impact(ev, swn, xf, cache, sv, save)
+                    if touching:
+                        alpha = min(alpha0 + (1.0 - alpha0) * beta, 1.0)
                 tscr[k, _TVAL] = alpha
                 tscr[k, _TFLAG] = 1.0
             if alpha < min_alpha:
@@ -1114,7 +1189,8 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
         old_alpha0 = alpha0
         alpha0 = min_alpha
         sw[3], sw[4], sw[5] = sw[0], sw[1], sw[2]
-        touching = update_contact(width, min_k, sw[3], sw[4], sw[5], npts, cid, cimp, mf)
+        cq, sq = math.cos(sw[5]), math.sin(sw[5])
+        touching = update_contact(width, min_k, sw[3], sw[4], cq, sq, npts, cid, cimp, mf)
         tscr[min_k, _TEN] = 1.0
         tscr[min_k, _TFLAG] = 0.0
         tscr[min_k, _TCOUNT] += 1.0
@@ -1133,7 +1209,7 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
             k = order[j]
             if tscr[k, _TISL] != 0.0:
                 continue
-            touching = update_contact(width, k, sw[3], sw[4], sw[5], npts, cid, cimp, mf)
+            touching = update_contact(width, k, sw[3], sw[4], cq, sq, npts, cid, cimp, mf)
             tscr[k, _TEN] = 1.0
             if not touching:
                 continue
@@ -1166,7 +1242,8 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
 
 
 @kernel
-def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, sw):  # noqa: ANN001, ANN201, PLR0915
+def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, sw, tk, sv,
+              save):  # noqa: ANN001, ANN201, PLR0915
     """One ``world.Step(0.05, 8, 3)`` of one copy after rllab's push ``u`` (N, along the car's x).
 
     ``st`` = [x, y, angle, vx, vy, ω, sleep time] (updated in place); ``fat``, ``order``,
@@ -1184,7 +1261,7 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
         if _edge_overlaps(width, k, fat):
             order[n] = k
             n += 1
-            update_contact(width, k, px, py, pa, npts, cid, cimp, mf)
+            update_contact(width, k, px, py, c, s, npts, cid, cimp, mf)
             tscr[k, _TEN] = 1.0
         else:
             npts[k] = 0
@@ -1224,7 +1301,8 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
     # 4. continuous collision
     if awake:
         sw[0], sw[1], sw[2], sw[3], sw[4], sw[5] = x0, y0, a0, px, py, pa
-        n = _solve_toi(width, st, fat, order, n, npts, cid, cimp, mf, vc, tscr, isl, sw)
+        n = _solve_toi(width, st, fat, order, n, npts, cid, cimp, mf, vc, tscr, isl, sw, tk,
+                       sv, save)
     return n
 
 
@@ -1241,6 +1319,7 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
     isl = np.zeros(NE, dtype=np.int64)
     sw = np.zeros(6)
     st = np.zeros(7)
+    tk, sv, save = np.zeros(26), np.zeros((3, 7)), np.zeros((2, 3), dtype=np.int64)
     for i in range(n_copies):
         finite = True
         for r in range(8):
@@ -1250,7 +1329,7 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
             for r in range(7):
                 st[r] = s[1 + r, i]
             ncon[i] = step_copy(s[0, i], st, u[i], fat[i], order[i], ncon[i], npts[i], cid[i],
-                                cimp[i], mf, vc, tscr, isl, sw)
+                                cimp[i], mf, vc, tscr, isl, sw, tk, sv, save)
             for r in range(7):
                 s[1 + r, i] = st[r]
         else:
