@@ -16,8 +16,8 @@ equality over hundreds of steps with resets). Two things differ only in form:
 
 - NumPy masks finished copies' position corrections with ``× active`` (exactly ``× 1`` or
   ``× 0``) and stops when no copy is active; the cart-pole kernel stops each copy at its own
-  first solved iteration, which applies the same corrections, the acrobot's masks as NumPy does
-  and stops when no copy of its group of 8 is active;
+  first solved iteration, which applies the same corrections (the acrobot's after a first
+  iteration over all copies of its group, packing the unsolved ones for the next);
 - NumPy runs the speed clamps over all copies when any copy needs one (a factor of exactly 1
   elsewhere); a kernel tests each copy (the two differ only for a copy whose speed is within one
   rounding of the cart-pole's 40 m/s limit, by that rounding).
@@ -297,14 +297,17 @@ _sincos = njit(cache=True, inline="always", error_model="numpy")(sincos)
 # of AC_GROUP entries per quantity (a short last group is padded with copies of its first column,
 # computed and dropped). Each phase is a loop over the group's columns with a fixed trip count;
 # rows at constant offsets let LLVM see that they never overlap, so it vectorizes with no alias
-# checks. The position iterations run over sub-groups of AC_PGROUP copies the way the NumPy
-# reference runs all copies: corrections × active (1 or 0), until none of them is active.
+# checks. After the first position iteration the unsolved copies are packed and iterated in
+# chunks of AC_PGROUP (16, 4: the fastest of 16-128 × 2-16 at 1,024 copies).
 # ``error_model="numpy"``: a division by zero gives inf as in NumPy (no exception branch).
-AC_GROUP, AC_PGROUP = 16, 8
+AC_GROUP, AC_PGROUP = 16, 4
 (_ELL, _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2, _M, _I, _H, _MOTOR,
  _EX, _EY, _SX, _SY, _B11, _B12, _B22, _CC1, _CC2, _EAX, _EAY, _F1, _F2, _RBX, _RBY,
  _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _ACT, _REW, _S1, _CO1, _S2, _CO2,
  _NS) = range(0, 47 * AC_GROUP, AC_GROUP)
+# the position iterations' packed rows (room for a chunk past the last unsolved copy)
+_PW = AC_GROUP + AC_PGROUP
+(_PM, _PI, _PH, _PC1X, _PC1Y, _PA1, _PC2X, _PC2Y, _PA2, _POK, _PNS) = range(0, 11 * _PW, _PW)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -430,65 +433,92 @@ def _acrobot_velocities(w):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _acrobot_positions(w):  # noqa: ANN001, ANN202
-    """``_position_phase``: elbow then shoulder corrections × active, until none is active."""
-    for j0 in range(0, AC_GROUP, AC_PGROUP):
-        for k in range(j0, j0 + AC_PGROUP):
-            w[_ACT + k] = 1.0
-        for _ in range(AC_POS_ITERS):
-            nact = 0
-            for k in range(j0, j0 + AC_PGROUP):
-                m, ii, h, act = w[_M + k], w[_I + k], w[_H + k], w[_ACT + k]
-                c1x, c1y, a1 = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
-                c2x, c2y, a2 = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
-                s1, co1 = _sincos(a1)
-                s2, co2 = _sincos(a2)
-                rax, ray = h * s1, -h * co1
-                rbx, rby = -h * s2, h * co2
-                cx = c2x + rbx - c1x - rax
-                cy = c2y + rby - c1y - ray
-                ok = cx * cx + cy * cy <= SLOP2
-                k11 = 2 * m + ii * (ray * ray + rby * rby)
-                k12 = -ii * (rax * ray + rbx * rby)
-                k22 = 2 * m + ii * (rax * rax + rbx * rbx)
-                det = 1.0 / (k11 * k22 - k12 * k12)
-                ix = det * (k12 * cy - k22 * cx)
-                iy = det * (k12 * cx - k11 * cy)
-                ix *= act
-                iy *= act
-                c1x -= m * ix
-                c1y -= m * iy
-                a1 -= ii * (rax * iy - ray * ix)
-                c2x += m * ix
-                c2y += m * iy
-                a2 += ii * (rbx * iy - rby * ix)
-                s1, co1 = _sincos(a1)
-                r1x, r1y = -h * s1, h * co1
-                cx = c1x + r1x
-                cy = c1y + r1y
-                ok = ok & (cx * cx + cy * cy <= SLOP2)
-                k11 = m + ii * r1y * r1y
-                k12 = -ii * r1x * r1y
-                k22 = m + ii * r1x * r1x
-                det = 1.0 / (k11 * k22 - k12 * k12)
-                ix = det * (k12 * cy - k22 * cx)
-                iy = det * (k12 * cx - k11 * cy)
-                ix *= act
-                iy *= act
-                c1x += m * ix
-                c1y += m * iy
-                a1 += ii * (r1x * iy - r1y * ix)
-                act = 0.0 if ok else act
-                nact += 0 if act == 0.0 else 1
-                w[_ACT + k] = act
-                w[_C1X + k], w[_C1Y + k], w[_A1 + k] = c1x, c1y, a1
-                w[_C2X + k], w[_C2Y + k], w[_A2 + k] = c2x, c2y, a2
-            if nact == 0:
-                break
+def _position_iteration(m, ii, h, c1x, c1y, a1, c2x, c2y, a2):  # noqa: ANN001, ANN202
+    """One pass of ``_position_phase``'s loop for one copy: the corrected bodies, and solved?"""
+    s1, co1 = _sincos(a1)
+    s2, co2 = _sincos(a2)
+    rax, ray = h * s1, -h * co1
+    rbx, rby = -h * s2, h * co2
+    cx = c2x + rbx - c1x - rax
+    cy = c2y + rby - c1y - ray
+    ok = cx * cx + cy * cy <= SLOP2
+    k11 = 2 * m + ii * (ray * ray + rby * rby)
+    k12 = -ii * (rax * ray + rbx * rby)
+    k22 = 2 * m + ii * (rax * rax + rbx * rbx)
+    det = 1.0 / (k11 * k22 - k12 * k12)
+    ix = det * (k12 * cy - k22 * cx)
+    iy = det * (k12 * cx - k11 * cy)
+    c1x -= m * ix
+    c1y -= m * iy
+    a1 -= ii * (rax * iy - ray * ix)
+    c2x += m * ix
+    c2y += m * iy
+    a2 += ii * (rbx * iy - rby * ix)
+    s1, co1 = _sincos(a1)
+    r1x, r1y = -h * s1, h * co1
+    cx = c1x + r1x
+    cy = c1y + r1y
+    ok = ok & (cx * cx + cy * cy <= SLOP2)
+    k11 = m + ii * r1y * r1y
+    k12 = -ii * r1x * r1y
+    k22 = m + ii * r1x * r1x
+    det = 1.0 / (k11 * k22 - k12 * k12)
+    ix = det * (k12 * cy - k22 * cx)
+    iy = det * (k12 * cx - k11 * cy)
+    c1x += m * ix
+    c1y += m * iy
+    a1 += ii * (r1x * iy - r1y * ix)
+    return c1x, c1y, a1, c2x, c2y, a2, ok
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w):  # noqa: ANN001, ANN202
+def _acrobot_positions(w, pw, q):  # noqa: ANN001, ANN202
+    """``_position_phase`` for the group: each copy until its first solved iteration.
+
+    The first iteration runs over the whole group; after each, the copies still unsolved are
+    packed (their columns ``q``) into the rows of ``pw`` and the next iteration runs over those
+    in chunks of AC_PGROUP (lanes past the last copy compute on stale values and are dropped).
+    """
+    for k in range(AC_GROUP):
+        c1x, c1y, a1, c2x, c2y, a2, ok = _position_iteration(
+            w[_M + k], w[_I + k], w[_H + k], w[_C1X + k], w[_C1Y + k], w[_A1 + k],
+            w[_C2X + k], w[_C2Y + k], w[_A2 + k])
+        w[_C1X + k], w[_C1Y + k], w[_A1 + k] = c1x, c1y, a1
+        w[_C2X + k], w[_C2Y + k], w[_A2 + k] = c2x, c2y, a2
+        w[_ACT + k] = 0.0 if ok else 1.0
+    na = 0
+    for k in range(AC_GROUP):  # pack (written for every copy, kept for the unsolved)
+        q[na] = k
+        pw[_PM + na], pw[_PI + na], pw[_PH + na] = w[_M + k], w[_I + k], w[_H + k]
+        pw[_PC1X + na], pw[_PC1Y + na], pw[_PA1 + na] = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
+        pw[_PC2X + na], pw[_PC2Y + na], pw[_PA2 + na] = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
+        na += 0 if w[_ACT + k] == 0.0 else 1
+    for _ in range(AC_POS_ITERS - 1):
+        if na == 0:
+            break
+        for c0 in range(0, na, AC_PGROUP):
+            for k in range(c0, c0 + AC_PGROUP):
+                c1x, c1y, a1, c2x, c2y, a2, ok = _position_iteration(
+                    pw[_PM + k], pw[_PI + k], pw[_PH + k], pw[_PC1X + k], pw[_PC1Y + k],
+                    pw[_PA1 + k], pw[_PC2X + k], pw[_PC2Y + k], pw[_PA2 + k])
+                pw[_PC1X + k], pw[_PC1Y + k], pw[_PA1 + k] = c1x, c1y, a1
+                pw[_PC2X + k], pw[_PC2Y + k], pw[_PA2 + k] = c2x, c2y, a2
+                pw[_POK + k] = 1.0 if ok else 0.0
+        nn = 0
+        for j in range(na):  # back to the columns; repack the unsolved
+            k = q[j]
+            w[_C1X + k], w[_C1Y + k], w[_A1 + k] = pw[_PC1X + j], pw[_PC1Y + j], pw[_PA1 + j]
+            w[_C2X + k], w[_C2Y + k], w[_A2 + k] = pw[_PC2X + j], pw[_PC2Y + j], pw[_PA2 + j]
+            q[nn] = k
+            pw[_PM + nn], pw[_PI + nn], pw[_PH + nn] = pw[_PM + j], pw[_PI + j], pw[_PH + j]
+            pw[_PC1X + nn], pw[_PC1Y + nn], pw[_PA1 + nn] = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
+            pw[_PC2X + nn], pw[_PC2Y + nn], pw[_PA2 + nn] = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
+            nn += 0 if pw[_POK + j] == 1.0 else 1
+        na = nn
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w, pw, q):  # noqa: ANN001, ANN202
     """``AcrobotVectorEnv._physics`` (both Box2D steps) for copies ``i0 .. i1 - 1``, then the
     reward and sin / cos of both angles (rows _REW, _S1 .. _CO2 of ``w``)."""
     nb = i1 - i0
@@ -509,7 +539,7 @@ def _acrobot_group(s, ex_, ey_, sx_, sy_, u, i0, i1, w):  # noqa: ANN001, ANN202
         w[_H + k] = 0.5 * ell
     for _sub in range(AC_FRAME_SKIP):
         _acrobot_velocities(w)
-        _acrobot_positions(w)
+        _acrobot_positions(w, pw, q)
     for k in range(AC_GROUP):
         s1, co1 = _sincos(w[_A1 + k])
         s2, co2 = _sincos(w[_A2 + k])
@@ -528,9 +558,10 @@ def acrobot_physics(s, ex, ey, sx, sy, u, rew):  # noqa: ANN001, ANN201
     """``_physics(u)`` for all copies (u already clipped): state and warm starts in place."""
     n = s.shape[1]
     w = np.empty(_NS)
+    pw, q = np.zeros(_PNS), np.empty(AC_GROUP, np.int64)
     for i0 in range(0, n, AC_GROUP):
         i1 = min(i0 + AC_GROUP, n)
-        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w)
+        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w, pw, q)
         for k in range(i1 - i0):
             rew[i0 + k] = w[_REW + k]
 
@@ -545,6 +576,7 @@ def acrobot_step(s, ex, ey, sx, sy, actions, high, obs_idx, steps, max_steps,  #
     """Clip, step, reward, count, observe (float32) every copy; returns how many finished."""
     n = s.shape[1]
     w = np.empty(_NS)
+    pw, q = np.zeros(_PNS), np.empty(AC_GROUP, np.int64)
     u = np.empty(n)
     rows = np.empty(obs_idx.shape[0], np.int64)
     for j in range(obs_idx.shape[0]):
@@ -554,7 +586,7 @@ def acrobot_step(s, ex, ey, sx, sy, actions, high, obs_idx, steps, max_steps,  #
         i1 = min(i0 + AC_GROUP, n)
         for i in range(i0, i1):
             u[i] = _clip(actions[i], high)
-        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w)
+        _acrobot_group(s, ex, ey, sx, sy, u, i0, i1, w, pw, q)
         for k in range(i1 - i0):
             i = i0 + k
             rew[i] = w[_REW + k]
