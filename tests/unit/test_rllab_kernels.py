@@ -104,6 +104,28 @@ def test_the_comparison_sees_a_tiny_difference() -> None:
     assert _run(envs, rng, 20) > 1e-10
 
 
+@pytest.mark.parametrize("n", [1, 37])
+def test_acrobot_groups_tail_and_packed_iterations_step_as_numpy(n: int) -> None:
+    """The acrobot kernel steps groups of 16 copies (a short last one padded) and iterates the
+    copies its position pass has not solved packed together: each copy still steps as in NumPy."""
+    cls = native_class("rllab/AcrobotSwingUp-v0")
+    envs = {b: cls(num_envs=n, backend=b, max_episode_steps=None) for b in ("numpy", "numba")}
+    rng = np.random.default_rng(5)
+    for e in envs.values():
+        e.reset_arrays(seed=2)
+    # bodies pulled off their joints (~0.3 m): many position iterations, different per copy
+    bodies = envs["numpy"].state[1:] + rng.normal(0.0, 0.3, (12, n))
+    worst = 0.0
+    for e in envs.values():
+        e.state[1:] = bodies
+    for _ in range(60):
+        a = rng.uniform(-60.0, 60.0, (n, 1)).astype(np.float32)
+        (o0, r0, *_), (o1, r1, *_) = (e.step_arrays(a) for e in envs.values())
+        worst = max(worst, float(np.abs(o0 - o1).max()), float(np.abs(r0 - r1).max()))
+    worst = max(worst, float(np.abs(envs["numpy"].state - envs["numba"].state).max()))
+    assert worst <= TOL
+
+
 @pytest.mark.parametrize("env_id", ["rllab/CartPoleBalancing-v0", "rllab/AcrobotSwingUp-SI-v0"])
 def test_numba_path_seeded_and_resumes_exactly(env_id: str) -> None:
     cls = native_class(env_id)
