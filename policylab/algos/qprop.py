@@ -103,6 +103,11 @@ class Config(trpo.Config):
     """Polyak rate of the target critic per critic step. rllab++'s 0.001 assumes one critic
     step per sample; at qf_updates_ratio 0.25 it lags Q_w by ~4,000 env steps, and Â and Ā
     were a third as correlated (mean cv_corr 0.05 against 0.14 on seed 1's first 50k)."""
+    qf_clip_actions: bool = False
+    """Feed Q_w the action clipped to the action box, as the environment applies it, so
+    Q_w(s, a) = Q_w(s, clip(a)) like the true Q and ∇_a Q_w is 0 outside the box rather than an
+    extrapolation. Without it the ν term pushed the mean out of the box (Pendulum, seed 4, ν = 1:
+    mean |μ| 4.0, 78 % of states outside [−1, 1] after 16k steps, never reaching −300)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions."""
     learning_starts: int = 1_000
@@ -162,7 +167,7 @@ def qprop_surrogate(ratio: Tensor, adv_cv: Tensor, q_mu: Tensor, eta: Tensor, nu
 
 
 # ----------------------------------------------------------------------------- update
-def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | None, obs: Tensor,
+def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | BoxQ | None, obs: Tensor,
                 act: Tensor, adv: Tensor, off_obs: Tensor | None = None) -> dict[str, float]:
     """TRPO's trust-region step on the Q-Prop / IPG surrogate. ``critic=None``: no control
     variate and no analytic term (η = ν = 0), i.e. TRPO's own surrogate, normalised as TRPO
@@ -205,7 +210,7 @@ def _corr(x: Tensor, y: Tensor) -> float:
     return float((x * y).sum()) / den if den > 0 else 0.0
 
 
-def fit_q(cfg: Config, policy: ActorCritic, critic: EnsembleQ, target: EnsembleQ,
+def fit_q(cfg: Config, policy: ActorCritic, critic: EnsembleQ | BoxQ, target: EnsembleQ | BoxQ,
           opt: torch.optim.Optimizer, replay: ReplayBuffer, rng: np.random.Generator,
           steps: int) -> float:
     """``steps`` Adam steps of ½ (Q_w(s, a) − y)² on uniform minibatches; returns the mean."""
@@ -222,6 +227,18 @@ def fit_q(cfg: Config, policy: ActorCritic, critic: EnsembleQ, target: EnsembleQ
         polyak(target, critic, cfg.qf_tau)
         total += float(loss.detach())
     return total / max(steps, 1)
+
+
+class BoxQ(torch.nn.Module):
+    """Q_w(s, clip(a, low, high)): the critic of actions as the environment applies them (the
+    gradient with respect to a is 0 outside the box). Holds no parameters of its own."""
+
+    def __init__(self, q: EnsembleQ, low: Tensor, high: Tensor) -> None:
+        super().__init__()
+        self.q, self.low, self.high = q, low, high
+
+    def forward(self, obs: Tensor, act: Tensor, frozen: bool = False) -> Tensor:
+        return self.q(obs, torch.clamp(act, self.low, self.high), frozen)
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
@@ -241,6 +258,10 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                                      run.action_space, gamma=cfg.gamma)
     run.track(policy=policy, optimizer=vf_opt, q=critic, q_target=target, q_optimizer=qf_opt,
               replay=replay)
+    if cfg.qf_clip_actions:  # the tracked modules stay the bare critics
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in
+                     (run.action_space.low, run.action_space.high))
+        critic, target = BoxQ(critic, low, high), BoxQ(target, low, high)
     buf = RolloutBuffer.for_spaces(T, N, run.observation_space, run.action_space)
     obs = run.env.reset()
     while not run.done:

@@ -204,12 +204,29 @@ def test_ipg_options_validated(bad):
         build_config(qprop.Config, bad)
 
 
+def test_box_q_sees_the_action_the_environment_applies():
+    """BoxQ: Q_w(s, a) = Q_w(s, clip(a)), and ∂Q/∂a is 0 in the coordinates outside the box and
+    the bare critic's inside it."""
+    q = EnsembleQ(3, 2, (8,), 1)
+    box = qprop.BoxQ(q, torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]))
+    obs = torch.randn(4, 3)
+    act = torch.tensor([[2.0, -0.5], [-3.0, 0.2], [0.3, 0.9], [0.0, 1.5]], requires_grad=True)
+    inside = act.detach().clamp(-1.0, 1.0).requires_grad_(True)
+    torch.testing.assert_close(box(obs, act), q(obs, inside))
+    (g,) = torch.autograd.grad(box(obs, act).sum(), act)
+    (g_bare,) = torch.autograd.grad(q(obs, inside).sum(), inside)
+    out = act.detach().abs() > 1.0
+    assert torch.all(g[out] == 0) and torch.all(g_bare[out] != 0)
+    torch.testing.assert_close(g[~out], g_bare[~out])
+
+
 class _Kill(Exception):
     pass
 
 
-IPG_SMALL = dict(nu=1.0, ipg_states="replay", ipg_batch_size=32, num_envs=2, num_steps=50,
-                 learning_starts=100, qf_hidden=(16,), hidden=(16,), qf_updates_ratio=0.2)
+IPG_SMALL = dict(nu=1.0, ipg_states="replay", ipg_batch_size=32, qf_clip_actions=True,
+                 num_envs=2, num_steps=50, learning_starts=100, qf_hidden=(16,), hidden=(16,),
+                 qf_updates_ratio=0.2)
 
 
 def test_ipg_replay_resume_equals_uninterrupted(tmp_path):
