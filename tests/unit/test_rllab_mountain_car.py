@@ -59,7 +59,7 @@ def _box2d_state(m: object) -> tuple:
 def _native_step(mod: object, width: float, st: np.ndarray, contact: tuple, u: float) -> int:
     fat, order, ncon, npts, cid, cimp = contact
     scratch = (np.zeros((ct.NE, ct.MF_COLS)), np.zeros((ct.NE, ct.VC_COLS)),
-               np.zeros((ct.NE, 5)), np.zeros(ct.NE, np.int64), np.zeros(6), np.zeros(26),
+               np.zeros((ct.NE, ct.T_COLS)), np.zeros(ct.NE, np.int64), np.zeros(6), np.zeros(26),
                np.zeros((3, 7)), np.zeros((2, 3), np.int64))
     return mod.step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, *scratch)
 
@@ -99,7 +99,7 @@ def _follow(seed: int, width: float, v0: float, policy: str, steps: int,
     npts, cid = np.zeros(ct.NE, np.int64), np.zeros((ct.NE, 2), np.int64)
     cimp = np.zeros((ct.NE, 4))
     ncon = mod.fresh_world(width, 0.0, ct.START_Y, 0.0, fat, order, npts, cid, cimp,
-                           np.zeros((ct.NE, 5)))
+                           np.zeros((ct.NE, ct.T_COLS)))
     dev, flying = [], 0
     for t in range(steps):
         u = _action(policy, rng, float(cart.linearVelocity[0]))

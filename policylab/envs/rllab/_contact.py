@@ -118,7 +118,8 @@ MF_COLS = 9
  _VK12, _VK22, _VI11, _VI12, _VI21, _VI22, _VN0, _VN1, _VT0, _VT1) = range(24)
 VC_COLS = 24
 # rows of the TOI scratch
-_TFLAG, _TVAL, _TCOUNT, _TEN, _TISL = range(5)
+_TFLAG, _TVAL, _TCOUNT, _TEN, _TISL, _THAS = range(6)
+T_COLS = 6
 
 
 # --- small vector helpers -----------------------------------------------------------------------
@@ -184,6 +185,24 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
     """
     v1x, v1y = vertex_x(width, k), _VY[k]
     v2x, v2y = vertex_x(width, k + 1), _VY[k + 1]
+    # the box in the edge's (world) frame (tuples: no allocation in the compiled code)
+    bvx = (c * _PVX[0] - s * _PVY[0] + px, c * _PVX[1] - s * _PVY[1] + px,
+           c * _PVX[2] - s * _PVY[2] + px, c * _PVX[3] - s * _PVY[3] + px)
+    bvy = (s * _PVX[0] + c * _PVY[0] + py, s * _PVX[1] + c * _PVY[1] + py,
+           s * _PVX[2] + c * _PVY[2] + py, s * _PVX[3] + c * _PVY[3] + py)
+    bnx = (c * _PNX[0] - s * _PNY[0], c * _PNX[1] - s * _PNY[1],
+           c * _PNX[2] - s * _PNY[2], c * _PNX[3] - s * _PNY[3])
+    bny = (s * _PNX[0] + c * _PNY[0], s * _PNX[1] + c * _PNY[1],
+           s * _PNX[2] + c * _PNY[2], s * _PNX[3] + c * _PNY[3])
+    radius = 2.0 * POLYGON_RADIUS
+    # ComputePolygonSeparation's early exit, taken first: a box face with both edge vertices
+    # more than the radius outside it ends the collision with no points whatever the edge axis
+    # and the normal range say (most edges of the fat AABB: beside or below the car)
+    for i in range(4):
+        qx, qy = -bnx[i], -bny[i]
+        if min(qx * (bvx[i] - v1x) + qy * (bvy[i] - v1y),
+               qx * (bvx[i] - v2x) + qy * (bvy[i] - v2y)) > radius:
+            return 0, 0, 0
     has0 = k > 0
     has3 = k < NE - 1
     e1x, e1y, _ = _normalize(v2x - v1x, v2y - v1y)
@@ -263,16 +282,6 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
         else:
             lox, loy, upx, upy = n1x, n1y, n1x, n1y
     nx, ny = (n1x, n1y) if front else (-n1x, -n1y)
-    radius = 2.0 * POLYGON_RADIUS
-    # the box in the edge's (world) frame (tuples: no allocation in the compiled code)
-    bvx = (c * _PVX[0] - s * _PVY[0] + px, c * _PVX[1] - s * _PVY[1] + px,
-           c * _PVX[2] - s * _PVY[2] + px, c * _PVX[3] - s * _PVY[3] + px)
-    bvy = (s * _PVX[0] + c * _PVY[0] + py, s * _PVX[1] + c * _PVY[1] + py,
-           s * _PVX[2] + c * _PVY[2] + py, s * _PVX[3] + c * _PVY[3] + py)
-    bnx = (c * _PNX[0] - s * _PNY[0], c * _PNX[1] - s * _PNY[1],
-           c * _PNX[2] - s * _PNY[2], c * _PNX[3] - s * _PNY[3])
-    bny = (s * _PNX[0] + c * _PNY[0], s * _PNX[1] + c * _PNY[1],
-           s * _PNX[2] + c * _PNY[2], s * _PNX[3] + c * _PNY[3])
     # edge axis
     edge_sep = FLT_MAX
     for i in range(4):
@@ -631,15 +640,19 @@ def car_aabb(px, py, ang):  # noqa: ANN001, ANN201
 
 
 @kernel
-def _edge_overlaps(width, k, fat):  # noqa: ANN001, ANN202
-    """b2TestOverlap of edge ``k``'s fat AABB (edge ± b2_aabbExtension) with the car's."""
+def _edge_overlaps(width, k, f0, f1, f2, f3):  # noqa: ANN001, ANN202
+    """b2TestOverlap of edge ``k``'s fat AABB (edge ± b2_aabbExtension) with the car's, f0 … f3.
+
+    (Hot helpers take scalars: an array argument costs a reference-count round trip per call
+    in the compiled code.)
+    """
     x1, x2 = vertex_x(width, k), vertex_x(width, k + 1)
     y1, y2 = _VY[k], _VY[k + 1]
     lox, hix = min(x1, x2) - AABB_EXTENSION, max(x1, x2) + AABB_EXTENSION
     loy, hiy = min(y1, y2) - AABB_EXTENSION, max(y1, y2) + AABB_EXTENSION
-    if lox - fat[2] > 0.0 or loy - fat[3] > 0.0:
+    if lox - f2 > 0.0 or loy - f3 > 0.0:
         return False
-    return not (fat[0] - hix > 0.0 or fat[1] - hiy > 0.0)
+    return not (f0 - hix > 0.0 or f1 - hiy > 0.0)
 
 
 @kernel
@@ -678,15 +691,11 @@ def find_new_contacts(width, fat, order, ncon, npts, cid, cimp, tscr):  # noqa: 
     hi = int(math.floor(fhi)) + M_HALF + 2
     lo = max(lo, 0)
     hi = min(hi, NE - 1)
+    f0, f1, f2, f3 = fat[0], fat[1], fat[2], fat[3]
+    for j in range(n):  # membership flags of the existing contacts
+        tscr[order[j], _THAS] = 1.0
     for k in range(lo, hi + 1):
-        if not _edge_overlaps(width, k, fat):
-            continue
-        exists = False
-        for j in range(n):
-            if order[j] == k:
-                exists = True
-                break
-        if exists:
+        if tscr[k, _THAS] != 0.0 or not _edge_overlaps(width, k, f0, f1, f2, f3):
             continue
         for j in range(n, 0, -1):  # prepend (ascending proxy ids: the highest edge ends first)
             order[j] = order[j - 1]
@@ -697,6 +706,8 @@ def find_new_contacts(width, fat, order, ncon, npts, cid, cimp, tscr):  # noqa: 
         cimp[k, 0] = cimp[k, 1] = cimp[k, 2] = cimp[k, 3] = 0.0
         tscr[k, _TFLAG], tscr[k, _TVAL], tscr[k, _TCOUNT] = 0.0, 1.0, 0.0
         tscr[k, _TEN], tscr[k, _TISL] = 1.0, 0.0
+    for j in range(n):
+        tscr[order[j], _THAS] = 0.0
     return n
 
 
@@ -977,8 +988,11 @@ def _point_segment_distance(px, py, ax, ay, bx, by):  # noqa: ANN001, ANN202
 
 
 @kernel
-def surely_apart(ev, swn, xf):  # noqa: ANN001, ANN201
-    """True if no pose of the (normalized) sweep brings the car's core within TOI's target.
+def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, da):  # noqa: ANN001, ANN201, PLR0913
+    """True if no pose of the sweep brings the car's core within TOI's target.
+
+    Edge (a, b); the car's centre moves c → d while its rotation turns from (ca, sa) to
+    (cb, sb), by da radians.
 
     Two lower bounds of the core-to-edge distance over the sweep: (1) the core lies within
     R = |(hx, hy)| of its centre, whose path is the segment c0 → c1: the distance between that
@@ -993,16 +1007,14 @@ def surely_apart(ev, swn, xf):  # noqa: ANN001, ANN201
     """
     limit = max(LINEAR_SLOP, 2.0 * POLYGON_RADIUS - 3.0 * LINEAR_SLOP) + 0.25 * LINEAR_SLOP + 1e-6
     radius = math.sqrt(HX * HX + HY * HY)
-    ax, ay, bx, by = ev[0], ev[1], ev[2], ev[3]
-    cx, cy, dx, dy = swn[0], swn[1], swn[3], swn[4]
     # (2) the edge's line
     ux, uy, _ = _normalize(-(by - ay), bx - ax)
     d0 = (cx - ax) * ux + (cy - ay) * uy
     d1 = (dx - ax) * ux + (dy - ay) * uy
     if d0 * d1 > 0.0:
-        h0 = HX * abs(ux * xf[2] + uy * xf[3]) + HY * abs(-ux * xf[3] + uy * xf[2])
-        h1 = HX * abs(ux * xf[6] + uy * xf[7]) + HY * abs(-ux * xf[7] + uy * xf[6])
-        half = 0.5 * (h0 + h1 + radius * abs(swn[5] - swn[2]))
+        h0 = HX * abs(ux * ca + uy * sa) + HY * abs(-ux * sa + uy * ca)
+        h1 = HX * abs(ux * cb + uy * sb) + HY * abs(-ux * sb + uy * cb)
+        half = 0.5 * (h0 + h1 + radius * abs(da))
         if min(abs(d0), abs(d1)) - half > limit:
             return True
     # (1) the centre's path
@@ -1169,7 +1181,8 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
                 ev[0], ev[1] = vertex_x(width, k), _VY[k]
                 ev[2], ev[3] = vertex_x(width, k + 1), _VY[k + 1]
                 alpha = 1.0
-                if not surely_apart(ev, swn, xf):
+                if not surely_apart(ev[0], ev[1], ev[2], ev[3], swn[0], swn[1], xf[2], xf[3],
+                                    swn[3], swn[4], xf[6], xf[7], swn[5] - swn[2]):
                     touching, beta = time_of_impact(ev, swn, xf, cache, sv, save)
                     if touching:
                         alpha = min(alpha0 + (1.0 - alpha0) * beta, 1.0)
@@ -1256,9 +1269,10 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
     fx, fy = c * u - s * 0.0, s * u + c * 0.0
     # 1. Collide: destroy what left the broad phase, update the rest
     n = 0
+    f0, f1, f2, f3 = fat[0], fat[1], fat[2], fat[3]
     for j in range(ncon):
         k = order[j]
-        if _edge_overlaps(width, k, fat):
+        if _edge_overlaps(width, k, f0, f1, f2, f3):
             order[n] = k
             n += 1
             update_contact(width, k, px, py, c, s, npts, cid, cimp, mf)
@@ -1315,7 +1329,7 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
     n_copies = s.shape[1]
     mf = np.zeros((NE, MF_COLS))
     vc = np.zeros((NE, VC_COLS))
-    tscr = np.zeros((NE, 5))
+    tscr = np.zeros((NE, T_COLS))
     isl = np.zeros(NE, dtype=np.int64)
     sw = np.zeros(6)
     st = np.zeros(7)
@@ -1343,7 +1357,7 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
 @kernel
 def reset_copies(s, fat, order, ncon, npts, cid, cimp, idx):  # noqa: ANN001, ANN201
     """A fresh world for each copy in ``idx`` at its state column (contacts, fat AABB)."""
-    tscr = np.zeros((NE, 5))
+    tscr = np.zeros((NE, T_COLS))
     for j in range(idx.shape[0]):
         i = idx[j]
         ncon[i] = fresh_world(s[0, i], s[1, i], s[2, i], s[3, i], fat[i], order[i], npts[i],
