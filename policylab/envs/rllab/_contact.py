@@ -57,7 +57,12 @@ if globals().get("_POLICYLAB_JIT"):  # set by compiled() before it executes this
     from numba import njit
 
     def kernel(f):  # noqa: ANN001, ANN201
-        return njit(cache=True)(f)
+        # Functions that allocate nothing are compiled without Numba's reference counting
+        # (its private ``_nrt`` flag): otherwise every call that passes an array costs atomic
+        # reference-count updates, several times the work of the small helpers here.
+        if f.__name__ in ("physics", "reset_copies"):
+            return njit(cache=True)(f)
+        return njit(cache=True, _nrt=False)(f)
 else:
     def kernel(f):  # noqa: ANN001, ANN201
         return f
@@ -760,6 +765,12 @@ def _edge_vertex(ev, i):  # noqa: ANN001, ANN202
 
 
 @kernel
+def _copy_vertex(sv, dst, src):  # noqa: ANN001, ANN202
+    for j in range(7):
+        sv[dst, j] = sv[src, j]
+
+
+@kernel
 def _distance(ev, px, py, c, s, cache, sv, save):  # noqa: ANN001, ANN202, C901, PLR0912, PLR0915
     """b2Distance (no radii) between edge ``ev`` (world) and the box at (px, py, c, s).
 
@@ -811,7 +822,7 @@ def _distance(ev, px, py, c, s, cache, sv, save):  # noqa: ANN001, ANN202, C901,
                 count = 1
             elif d12_1 <= 0.0:
                 sv[1, 4] = 1.0
-                sv[0, :] = sv[1, :]
+                _copy_vertex(sv, 0, 1)
                 count = 1
             else:
                 inv = 1.0 / (d12_1 + d12_2)
@@ -842,20 +853,20 @@ def _distance(ev, px, py, c, s, cache, sv, save):  # noqa: ANN001, ANN202, C901,
             elif d13_1 > 0.0 and d13_2 > 0.0 and d123_2 <= 0.0:
                 inv = 1.0 / (d13_1 + d13_2)
                 sv[0, 4], sv[2, 4] = d13_1 * inv, d13_2 * inv
-                sv[1, :] = sv[2, :]
+                _copy_vertex(sv, 1, 2)
                 count = 2
             elif d12_1 <= 0.0 and d23_2 <= 0.0:
                 sv[1, 4] = 1.0
-                sv[0, :] = sv[1, :]
+                _copy_vertex(sv, 0, 1)
                 count = 1
             elif d13_1 <= 0.0 and d23_1 <= 0.0:
                 sv[2, 4] = 1.0
-                sv[0, :] = sv[2, :]
+                _copy_vertex(sv, 0, 2)
                 count = 1
             elif d23_1 > 0.0 and d23_2 > 0.0 and d123_1 <= 0.0:
                 inv = 1.0 / (d23_1 + d23_2)
                 sv[1, 4], sv[2, 4] = d23_1 * inv, d23_2 * inv
-                sv[0, :] = sv[2, :]
+                _copy_vertex(sv, 0, 2)
                 count = 2
             else:
                 inv = 1.0 / (d123_1 + d123_2 + d123_3)
