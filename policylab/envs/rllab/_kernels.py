@@ -16,8 +16,8 @@ equality over hundreds of steps with resets). Two things differ only in form:
 
 - NumPy masks finished copies' position corrections with ``× active`` (exactly ``× 1`` or
   ``× 0``) and stops when no copy is active; the cart-pole kernel stops each copy at its own
-  first solved iteration, which applies the same corrections (the acrobot's after a first
-  iteration over all copies of its group, packing the unsolved ones for the next);
+  first solved iteration, which applies the same corrections (the acrobot's iterates the
+  unsolved copies of its group packed together);
 - NumPy runs the speed clamps over all copies when any copy needs one (a factor of exactly 1
   elsewhere); a kernel tests each copy (the two differ only for a copy whose speed is within one
   rounding of the cart-pole's 40 m/s limit, by that rounding).
@@ -297,14 +297,14 @@ _sincos = njit(cache=True, inline="always", error_model="numpy")(sincos)
 # of AC_GROUP entries per quantity (a short last group is padded with copies of its first column,
 # computed and dropped). Each phase is a loop over the group's columns with a fixed trip count;
 # rows at constant offsets let LLVM see that they never overlap, so it vectorizes with no alias
-# checks. After the first position iteration the unsolved copies are packed and iterated in
-# chunks of AC_PGROUP (16, 4: the fastest of 16-128 × 2-16 at 1,024 copies).
+# checks. The position iterations run on the unsolved copies packed together, in chunks of
+# AC_PGROUP (16, 4: the fastest of 16-128 × 2-16 at 1,024 copies).
 # ``error_model="numpy"``: a division by zero gives inf as in NumPy (no exception branch).
 AC_GROUP, AC_PGROUP = 16, 4
 (_ELL, _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2, _M, _I, _H, _MOTOR,
  _EX, _EY, _SX, _SY, _B11, _B12, _B22, _CC1, _CC2, _EAX, _EAY, _F1, _F2, _RBX, _RBY,
- _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _ACT, _REW, _S1, _CO1, _S2, _CO2,
- _NS) = range(0, 47 * AC_GROUP, AC_GROUP)
+ _G11, _G12, _G21, _G22, _R1X, _R1Y, _LSX, _LSY, _REW, _S1, _CO1, _S2, _CO2,
+ _NS) = range(0, 46 * AC_GROUP, AC_GROUP)
 # the position iterations' packed rows (room for a chunk past the last unsolved copy)
 _PW = AC_GROUP + AC_PGROUP
 (_PM, _PI, _PH, _PC1X, _PC1Y, _PA1, _PC2X, _PC2Y, _PA2, _POK, _PNS) = range(0, 11 * _PW, _PW)
@@ -475,25 +475,17 @@ def _position_iteration(m, ii, h, c1x, c1y, a1, c2x, c2y, a2):  # noqa: ANN001, 
 def _acrobot_positions(w, pw, q):  # noqa: ANN001, ANN202
     """``_position_phase`` for the group: each copy until its first solved iteration.
 
-    The first iteration runs over the whole group; after each, the copies still unsolved are
-    packed (their columns ``q``) into the rows of ``pw`` and the next iteration runs over those
-    in chunks of AC_PGROUP (lanes past the last copy compute on stale values and are dropped).
+    The unsolved copies (at first all) sit packed in the rows of ``pw`` (their columns in ``q``);
+    an iteration runs over them in chunks of AC_PGROUP (lanes past the last one compute on stale
+    values and are dropped), then writes them back and packs the still unsolved ones.
     """
-    for k in range(AC_GROUP):
-        c1x, c1y, a1, c2x, c2y, a2, ok = _position_iteration(
-            w[_M + k], w[_I + k], w[_H + k], w[_C1X + k], w[_C1Y + k], w[_A1 + k],
-            w[_C2X + k], w[_C2Y + k], w[_A2 + k])
-        w[_C1X + k], w[_C1Y + k], w[_A1 + k] = c1x, c1y, a1
-        w[_C2X + k], w[_C2Y + k], w[_A2 + k] = c2x, c2y, a2
-        w[_ACT + k] = 0.0 if ok else 1.0
-    na = 0
-    for k in range(AC_GROUP):  # pack (written for every copy, kept for the unsolved)
-        q[na] = k
-        pw[_PM + na], pw[_PI + na], pw[_PH + na] = w[_M + k], w[_I + k], w[_H + k]
-        pw[_PC1X + na], pw[_PC1Y + na], pw[_PA1 + na] = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
-        pw[_PC2X + na], pw[_PC2Y + na], pw[_PA2 + na] = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
-        na += 0 if w[_ACT + k] == 0.0 else 1
-    for _ in range(AC_POS_ITERS - 1):
+    for k in range(AC_GROUP):  # all copies start unsolved
+        q[k] = k
+        pw[_PM + k], pw[_PI + k], pw[_PH + k] = w[_M + k], w[_I + k], w[_H + k]
+        pw[_PC1X + k], pw[_PC1Y + k], pw[_PA1 + k] = w[_C1X + k], w[_C1Y + k], w[_A1 + k]
+        pw[_PC2X + k], pw[_PC2Y + k], pw[_PA2 + k] = w[_C2X + k], w[_C2Y + k], w[_A2 + k]
+    na = AC_GROUP
+    for _ in range(AC_POS_ITERS):
         if na == 0:
             break
         for c0 in range(0, na, AC_PGROUP):
