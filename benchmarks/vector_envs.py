@@ -304,8 +304,12 @@ def bench_box2d_cell(
     unit = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     out["box2d"] = _rate(step, _actions(unit, n, rng), n, seconds, clock)
     cls = native_class(env_id)
-    backends = ["numpy"] + (["numba"] if cls.has_kernels and numba_kernels() else [])
-    out["numba"] = float("nan")
+    # Mountain Car's numpy backend is its contact code run as plain Python, copy by copy
+    # (~3 ms per copy-step): timed up to 8 copies
+    slow_reference = task == "MountainCar" and n > 8
+    backends = ([] if slow_reference else ["numpy"]) + (
+        ["numba"] if cls.has_kernels and numba_kernels() else [])
+    out["numba"] = out["numpy"] = float("nan")
     for backend in backends:
         native = cls(num_envs=n, max_episode_steps=500, backend=backend)
         native.reset_arrays(seed=0)
@@ -332,11 +336,12 @@ def main_box2d(tasks: list[str], sizes: list[int], seconds: float, clock_name: s
         for n in sizes:
             r = bench_box2d_cell(task, n, seconds, rng, clock)
             fast = r["numba"] == r["numba"]  # not NaN
-            best = max(r["numpy"], r["numba"]) if fast else r["numpy"]
-            ratio = f"{r['numba'] / r['numpy']:>12.2f}x" if fast else f"{'-':>13}"
+            ref = r["numpy"] == r["numpy"]  # not NaN (Mountain Car: up to 8 copies)
+            best = max(x for x in (r["numpy"], r["numba"]) if x == x)
+            ratio = f"{r['numba'] / r['numpy']:>12.2f}x" if fast and ref else f"{'-':>13}"
             print(
                 f"{'rllab/' + task + '-v0':<28}{n:>6}{_fmt(r['loop']):>10}{_fmt(r['box2d']):>10}"
-                f"{_fmt(r['numpy']):>10}{_fmt(r['numba']) if fast else '-':>10}"
+                f"{_fmt(r['numpy']) if ref else '-':>10}{_fmt(r['numba']) if fast else '-':>10}"
                 f"{_fmt(r['VecEnv']):>10}{ratio}"
                 f"{best / r['loop']:>10.1f}x{best / r['box2d']:>11.2f}x",
                 flush=True,
