@@ -46,6 +46,7 @@ GRAVITY = -10.0
 GROUND = (0.0, -0.1)  # the static track's centre; the shoulder is at the origin
 MAX_TORQUE = 50.0
 MOTOR_SPEED = 1e5
+_RESET_STD = np.array([0.1, 0.1, 0.01, 0.01])  # θ₁, θ₂, θ̇₁, θ̇₂
 
 _C1X, _C1Y, _A1, _V1X, _V1Y, _W1, _C2X, _C2Y, _A2, _V2X, _V2Y, _W2 = range(1, 13)
 
@@ -74,9 +75,9 @@ class AcrobotVectorEnv(RllabVectorEnv):
     reset_modes = ("rllab", "consistent")
     has_kernels = True
 
-    def _initial_bodies(self, rng: np.random.Generator, params: np.ndarray) -> np.ndarray:
-        ell = params[0]
-        th1, th2, w1, w2 = rng.standard_normal(4) * np.array([0.1, 0.1, 0.01, 0.01])
+    def _initial_bodies(self, rng: np.random.Generator, params: np.ndarray) -> list[float]:
+        ell = float(params[0])
+        th1, th2, w1, w2 = (rng.standard_normal(4) * _RESET_STD).tolist()
         h = 0.5 * ell
         c1 = (h * math.sin(th1), -h * math.cos(th1))
         v1 = v2 = (0.0, 0.0)
@@ -89,8 +90,7 @@ class AcrobotVectorEnv(RllabVectorEnv):
             v2 = (ve[0] - w2 * r2[1], ve[1] + w2 * r2[0])
         else:  # origins stay at the hanging pose: link 2's origin (the elbow) at (0, −ℓ)
             c2 = (h * math.sin(th2), -ell - h * math.cos(th2))
-        return np.array([c1[0], c1[1], th1, v1[0], v1[1], w1,
-                         c2[0], c2[1], th2, v2[0], v2[1], w2])
+        return [c1[0], c1[1], th1, v1[0], v1[1], w1, c2[0], c2[1], th2, v2[0], v2[1], w2]
 
     def _physics(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.backend == "numba":  # the same step, compiled (policylab.envs.rllab._kernels)
