@@ -55,14 +55,18 @@ import numpy as np
 
 if globals().get("_POLICYLAB_JIT"):  # set by compiled() before it executes this file
     from numba import njit
+    from numba.core.cpu import CPUTargetOptions
+
+    _NO_NRT = {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
 
     def kernel(f):  # noqa: ANN001, ANN201
         # Functions that allocate nothing are compiled without Numba's reference counting
-        # (its private ``_nrt`` flag): otherwise every call that passes an array costs atomic
-        # reference-count updates, several times the work of the small helpers here.
+        # (its private ``_nrt`` option, where this numba has it): otherwise every call that
+        # passes an array costs atomic reference-count updates, several times the work of the
+        # small helpers here.
         if f.__name__ in ("physics", "reset_copies"):
             return njit(cache=True)(f)
-        return njit(cache=True, _nrt=False)(f)
+        return njit(cache=True, **_NO_NRT)(f)
 else:
     def kernel(f):  # noqa: ANN001, ANN201
         return f
