@@ -1003,17 +1003,19 @@ def _point_segment_distance(px, py, ax, ay, bx, by):  # noqa: ANN001, ANN202
 
 
 @kernel
-def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, da):  # noqa: ANN001, ANN201, PLR0913
+def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, a0, a1):  # noqa: ANN001, ANN201, PLR0913
     """True if no pose of the sweep brings the car's core within TOI's target.
 
-    Edge (a, b); the car's centre moves c → d while its rotation turns from (ca, sa) to
-    (cb, sb), by da radians.
+    Edge (a, b); the car's centre moves c → d while its angle turns from a0 to a1, rotations
+    (ca, sa) and (cb, sb).
 
     Two lower bounds of the core-to-edge distance over the sweep: (1) the core lies within
     R = |(hx, hy)| of its centre, whose path is the segment c0 → c1: the distance between that
     segment and the edge, less R; (2) the centre's distance to the edge's line changes linearly
-    along the path, and the core's half-extent across the line, h(a) = hx |n·x̂| + hy |n·ŷ|, is
-    R-Lipschitz in the angle: if the path stays on one side, min |d| − (h₀ + h₁ + R |Δa|) / 2.
+    along the path, and the core's half-extent across the line, h(a) = hx |cos(a − φ)| +
+    hy |sin(a − φ)| (φ: the line normal's angle), peaks (at R) only where the normal points
+    along a box diagonal, a − φ ≡ ±atan(hy / hx) (mod π): if the path stays on one side,
+    min |d| − max(h₀, h₁), or − R where the turn passes such a peak.
     Above target + tolerance (+ 1 µm for rounding) b2TimeOfImpact cannot report touching: each
     distance it computes, and each separation it evaluates along an axis from a closest-feature
     pair, is at least the true distance at that time. SolveTOI then gets alpha = 1 from it, as
@@ -1029,9 +1031,16 @@ def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, da):  # noqa: A
     if d0 * d1 > 0.0:
         h0 = HX * abs(ux * ca + uy * sa) + HY * abs(-ux * sa + uy * ca)
         h1 = HX * abs(ux * cb + uy * sb) + HY * abs(-ux * sb + uy * cb)
-        half = 0.5 * (h0 + h1 + radius * abs(da))
-        if min(abs(d0), abs(d1)) - half > limit:
+        gap = min(abs(d0), abs(d1)) - limit
+        if gap > radius:
             return True
+        if gap > max(h0, h1):
+            phi = math.atan2(uy, ux)
+            lo, hi = min(a0, a1) - phi - 1e-9, max(a0, a1) - phi + 1e-9
+            peak = math.atan2(HY, HX)
+            if (-peak + math.ceil((lo + peak) / math.pi) * math.pi > hi
+                    and peak + math.ceil((lo - peak) / math.pi) * math.pi > hi):
+                return True
     # (1) the centre's path
     o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
@@ -1197,7 +1206,7 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
                 ev[2], ev[3] = vertex_x(width, k + 1), _VY[k + 1]
                 alpha = 1.0
                 if not surely_apart(ev[0], ev[1], ev[2], ev[3], swn[0], swn[1], xf[2], xf[3],
-                                    swn[3], swn[4], xf[6], xf[7], swn[5] - swn[2]):
+                                    swn[3], swn[4], xf[6], xf[7], swn[2], swn[5]):
                     touching, beta = time_of_impact(ev, swn, xf, cache, sv, save)
                     if touching:
                         alpha = min(alpha0 + (1.0 - alpha0) * beta, 1.0)
