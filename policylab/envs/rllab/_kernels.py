@@ -290,7 +290,7 @@ AC_ROT2 = MAX_ROTATION * MAX_ROTATION
 # inlined: the loops over copies below have no calls and no branches, and LLVM vectorizes them.
 # Numba keys its cache of these kernels on this file's text alone: after a change to _trig.py,
 # bump _TRIG_REV so that the cached kernels are rebuilt with it.
-_TRIG_REV = 2
+_TRIG_REV = 3
 _sincos = njit(cache=True, inline="always", error_model="numpy")(sincos)
 
 # The acrobot's kernel steps groups of AC_GROUP copies held in a flat scratch array ``w``, a row

@@ -65,11 +65,11 @@ def sincos(x: Any) -> tuple[Any, Any]:
     hz = 0.5 * z
     w = 1.0 - hz
     cs = w + (((1.0 - w) - hz) + (z2 * pc - y * yt))  # cos(y + yt) ≈ cos y − y·yt
-    # quadrant q = n mod 4: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s)
-    q = n - 4.0 * np.floor(n * 0.25)
-    hi = np.floor(q * 0.5)
-    odd = q - 2.0 * hi
-    even = 1.0 - odd
+    # quadrant n mod 4 = 2·hi + odd: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s)
+    h2 = np.floor(n * 0.5)
+    odd = n - 2.0 * h2
+    hi = h2 - 2.0 * np.floor(n * 0.25)
     s_sign = 1.0 - 2.0 * hi
-    c_sign = 1.0 - 2.0 * (hi + odd - 2.0 * hi * odd)  # hi xor odd
-    return s_sign * (sn * even + cs * odd), c_sign * (cs * even + sn * odd)
+    c_sign = s_sign - 2.0 * s_sign * odd  # −s_sign when odd
+    return sn * (s_sign - s_sign * odd) + cs * (s_sign * odd), cs * (c_sign - c_sign * odd) + sn * (
+        c_sign * odd)
