@@ -112,6 +112,7 @@ _PVX = np.array([-HX, HX, HX, -HX])
 _PVY = np.array([-HY, -HY, HY, HY])
 _PNX = np.array([0.0, 1.0, 0.0, -1.0])
 _PNY = np.array([-1.0, 0.0, 1.0, 0.0])
+_PEAK = math.atan2(HY, HX)  # where the box's half-extent along a direction peaks (a diagonal)
 # vertex heights in the world frame (independent of the width)
 _VY = np.array([1.0 * math.sin((1.0 / M_HALF * i - 0.5) * math.pi) + TRACK_Y
                 for i in range(-M_HALF, M_HALF + 1)])
@@ -1015,7 +1016,8 @@ def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, a0, a1):  # noq
     along the path, and the core's half-extent across the line, h(a) = hx |cos(a − φ)| +
     hy |sin(a − φ)| (φ: the line normal's angle), peaks (at R) only where the normal points
     along a box diagonal, a − φ ≡ ±atan(hy / hx) (mod π): if the path stays on one side,
-    min |d| − max(h₀, h₁), or − R where the turn passes such a peak.
+    min |d| − max(h₀, h₁), or − R where the turn passes such a peak (checked after the cheaper
+    R-Lipschitz bound min |d| − (h₀ + h₁ + R |Δa|) / 2).
     Above target + tolerance (+ 1 µm for rounding) b2TimeOfImpact cannot report touching: each
     distance it computes, and each separation it evaluates along an axis from a closest-feature
     pair, is at least the true distance at that time. SolveTOI then gets alpha = 1 from it, as
@@ -1032,14 +1034,13 @@ def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, a0, a1):  # noq
         h0 = HX * abs(ux * ca + uy * sa) + HY * abs(-ux * sa + uy * ca)
         h1 = HX * abs(ux * cb + uy * sb) + HY * abs(-ux * sb + uy * cb)
         gap = min(abs(d0), abs(d1)) - limit
-        if gap > radius:
+        if gap > 0.5 * (h0 + h1 + radius * abs(a1 - a0)):  # h is R-Lipschitz: a quick bound
             return True
         if gap > max(h0, h1):
             phi = math.atan2(uy, ux)
             lo, hi = min(a0, a1) - phi - 1e-9, max(a0, a1) - phi + 1e-9
-            peak = math.atan2(HY, HX)
-            if (-peak + math.ceil((lo + peak) / math.pi) * math.pi > hi
-                    and peak + math.ceil((lo - peak) / math.pi) * math.pi > hi):
+            if (-_PEAK + math.ceil((lo + _PEAK) / math.pi) * math.pi > hi
+                    and _PEAK + math.ceil((lo - _PEAK) / math.pi) * math.pi > hi):
                 return True
     # (1) the centre's path
     o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
