@@ -38,6 +38,8 @@ same source compiled, with the same floats.
 
 from __future__ import annotations
 
+import functools
+import logging
 from types import ModuleType
 from typing import Any, ClassVar
 
@@ -46,6 +48,8 @@ import numpy as np
 from policylab.envs.rllab import _contact as ct
 from policylab.envs.rllab.base import RllabVectorEnv
 from policylab.errors import EnvError
+
+_log = logging.getLogger(__name__)
 
 GOAL_X, MAX_X = 0.6, 2.0
 HEIGHT_BONUS = 1.0
@@ -69,6 +73,12 @@ _CONTACT = {
 }
 
 
+@functools.cache
+def _warn_slow_once() -> None:
+    _log.warning("MountainCar steps its plain-Python contact code (~1k steps/s); "
+                 "pip install policylab[fast] for the numba kernel (~300x faster)")
+
+
 class MountainCarVectorEnv(RllabVectorEnv):
     """rllab ``MountainCarEnv``: drive the car out of the valley to x ≥ 0.6."""
 
@@ -89,6 +99,8 @@ class MountainCarVectorEnv(RllabVectorEnv):
                 raise EnvError("the numba contact kernels could not be compiled; pass "
                                "backend='numpy'")
             self.backend = "numpy"
+        if self.backend == "numpy" and kwargs.get("backend", "auto") == "auto":
+            _warn_slow_once()
 
     def _alloc(self, n: int) -> None:
         super()._alloc(n)
