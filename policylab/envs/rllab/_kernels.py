@@ -558,6 +558,16 @@ def acrobot_physics(s, ex, ey, sx, sy, u, rew):  # noqa: ANN001, ANN201
             rew[i0 + k] = w[_REW + k]
 
 
+@njit(cache=True, error_model="numpy")
+def acrobot_obs(s, out):  # noqa: ANN001, ANN201
+    """``AcrobotVectorEnv._full_obs`` (float64) of the states ``s`` (S, k) into ``out`` (k, 6)."""
+    for i in range(s.shape[1]):
+        s1, co1 = _sincos(s[3, i])
+        s2, co2 = _sincos(s[9, i])
+        out[i, 0], out[i, 1], out[i, 2] = s1, co1, s[6, i]
+        out[i, 3], out[i, 4], out[i, 5] = s2, co2, s[12, i]
+
+
 # the acrobot's observation from the rows of ``w``: (sin θ₁, cos θ₁, θ̇₁, sin θ₂, cos θ₂, θ̇₂)
 _AC_OBS = (_S1, _CO1, _W1, _S2, _CO2, _W2)
 

@@ -280,5 +280,9 @@ class AcrobotVectorEnv(RllabVectorEnv):
             self.act_high, self._obs_idx, self.steps, horizon, rew, term, trunc, obs)
 
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
+        if self.backend == "numba":  # the same sincos, compiled (NumPy runs it as ~40 passes)
+            out = np.empty((state.shape[1], self.obs_size))
+            numba_kernels().acrobot_obs(np.ascontiguousarray(state), out)
+            return out
         (s1, c1), (s2, c2) = sincos(state[_A1]), sincos(state[_A2])
         return np.stack([s1, c1, state[_W1], s2, c2, state[_W2]], axis=1)
