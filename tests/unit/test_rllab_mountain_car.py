@@ -163,6 +163,35 @@ def test_toi_sub_steps_fire_and_follow_box2d() -> None:
     assert dev.max() < ONE_STEP_TOL
 
 
+def test_a_resting_car_falls_asleep_when_box2ds_does() -> None:
+    """At rest in the valley under u = 0, Box2D sleeps the car every 10 slow steps (float32 sum
+    of 0.05 s up to 0.5 s; the next push wakes it): the port zeroes its velocities at the same
+    steps."""
+    bm = pytest.importorskip("policylab.envs.rllab.box2d_models")
+    pytest.importorskip("Box2D")
+    mod = _mod()
+    m = bm.mountain_car()
+    cart = m.bodies["cart"]
+    st = np.array([0.0, ct.START_Y, 0.0, 0.0, 0.0, 0.0, 0.0])
+    fat, order = np.zeros(4), np.zeros(ct.NE, np.int64)
+    npts, cid = np.zeros(ct.NE, np.int64), np.zeros((ct.NE, 2), np.int64)
+    cimp = np.zeros((ct.NE, 4))
+    ncon = mod.fresh_world(4.0, 0.0, ct.START_Y, 0.0, fat, order, npts, cid, cimp,
+                           np.zeros((ct.NE, ct.T_COLS)))
+    asleep_box2d, asleep_native = [], []
+    for t in range(80):
+        ncon = _native_step(mod, 4.0, st, (fat, order, ncon, npts, cid, cimp), 0.0)
+        bm.push(m, "cart", 0.0)
+        bm.step(m)
+        if not cart.awake:
+            asleep_box2d.append(t)
+        if not st[3:6].any():
+            asleep_native.append(t)
+        assert abs(st[0] - cart.position[0]) < 1e-4 and abs(st[1] - cart.position[1]) < 1e-4
+    assert len(asleep_box2d) >= 3
+    assert asleep_native == asleep_box2d
+
+
 def test_numba_and_reference_give_the_same_floats() -> None:
     if ct.compiled() is None:
         pytest.skip("numba is not installed")

@@ -1328,9 +1328,9 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
     if w * w > ANGULAR_SLEEP_TOL * ANGULAR_SLEEP_TOL or vx * vx + vy * vy > \
             LINEAR_SLEEP_TOL * LINEAR_SLEEP_TOL:
         st[6] = 0.0
-    else:
-        st[6] += DT
-    if st[6] >= TIME_TO_SLEEP and solved:
+    else:  # Box2D sums the sleep time in float32: asleep after 10 slow steps (float64: 11)
+        st[6] = np.float32(np.float32(st[6]) + np.float32(DT))
+    if st[6] >= np.float32(TIME_TO_SLEEP) and solved:
         vx = vy = w = 0.0
         st[6] = 0.0
         awake = False
