@@ -3,8 +3,9 @@
 Measured on the test machine (float64 port vs Box2D's float32; the same starts and actions):
 
 - one step from Box2D's exact state (pose, velocities, fat AABB, contact list with feature ids
-  and impulses): max |native − Box2D| 3e-4 over ~8,000 steps of random, energy-pumping and
-  flying runs (the worst in ω of a car resting on two corners; median 2e-6);
+  and impulses): max |native − Box2D| 3.7e-4 over the 7,200 steps of all 120 runs below (this
+  test takes every other run), random, energy-pumping and flying (the worst in ω of a car
+  resting on two corners; median 1.7e-6, 99th percentile 5e-5);
 - free-running, 50 steps, 120 runs (valley rocking under random actions; fast energy-pumping
   runs up the flanks, some leaving the track, on track widths 3 … 5): deviation of (x, y, angle,
   ẋ, ẏ, ω) at the 90th percentile of the runs (1e-4, 3e-5, 3e-4, 2e-4, 1e-4, 1e-3), in the

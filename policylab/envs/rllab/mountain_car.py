@@ -19,7 +19,7 @@ do fire here: in about 1 step in 100 under random actions, e.g. in the hop and o
 
 Fidelity (measured against the ``Box2D`` package, ``tests/unit/test_rllab_mountain_car.py``):
 one step from Box2D's exact state (pose, velocities, fat AABB, contacts with their impulses)
-lands within 3e-4 of Box2D's next state (median 2e-6: Box2D computes in float32). Free-running
+lands within 4e-4 of Box2D's next state (median 2e-6: Box2D computes in float32). Free-running
 from the same start under the same actions, those differences are amplified where the car rocks
 between its corners or bounces on a steep flank: over 50 steps 9 runs in 10 stay within
 (1e-4 m, 1e-3 rad/s), the worst of 120 (a fast run on the narrowest track) within 7 mm in x
@@ -57,7 +57,7 @@ HEIGHT_BONUS = 1.0
 # start under the same actions, 120 runs (tests/unit/test_rllab_mountain_car.py): the worst run
 # (tolerance ~2x its measured (7e-3, 3e-3, 0.06, 0.12, 0.53, 1.2)) and the 90th percentile of
 # the runs (~10x its measured (1e-4, 3e-5, 3e-4, 2e-4, 1e-4, 1e-3)); one step from Box2D's
-# exact state: 3x the worst measured 3e-4
+# exact state: ~3x the worst measured 3.7e-4 (7,200 steps)
 TRAJECTORY_TOL = (0.02, 0.01, 0.15, 0.3, 1.0, 2.5)
 TRAJECTORY_TOL_P90 = (1e-3, 3e-4, 3e-3, 2e-3, 1e-3, 1e-2)
 ONE_STEP_TOL = 1e-3
