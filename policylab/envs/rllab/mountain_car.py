@@ -15,11 +15,13 @@ The car moves by contact, so the step is Box2D's contact pipeline for this one c
 edge-polygon collider with the chain's ghost vertices, contact persistence and warm starting by
 feature id, the sequential-impulse solver with friction and the two-point block solver, speed
 clamps, the Baumgarte position passes, sleeping, and continuous collision (TOI sub-steps, which
-do fire here: in about 1 step in 100 under random actions, e.g. in the hop and on landings).
+do fire here: in about 1 step in 100 under random actions, more in the first steps' hop and
+on landings; Box2D's trajectories change when its continuous collision is switched off).
 
 Fidelity (measured against the ``Box2D`` package, ``tests/unit/test_rllab_mountain_car.py``):
 one step from Box2D's exact state (pose, velocities, fat AABB, contacts with their impulses)
-lands within 4e-4 of Box2D's next state (median 2e-6: Box2D computes in float32). Free-running
+lands within 4e-4 of Box2D's next state (median 2e-6: Box2D computes in float32), through
+contact switches, TOI sub-steps, sleeping and flight. Free-running
 from the same start under the same actions, those differences are amplified where the car rocks
 between its corners or bounces on a steep flank: over 50 steps 9 runs in 10 stay within
 (1e-4 m, 1e-3 rad/s), the worst of 120 (a fast run on the narrowest track) within 7 mm in x
@@ -32,8 +34,10 @@ no warm start), as the Box2D-backed version did (rllab keeps one world across ep
 contacts of an episode may start warm; rllab's SI variant rebuilds the world as here).
 
 Backends: ``"numpy"`` runs the plain-Python reference of :mod:`~policylab.envs.rllab._contact`
-copy by copy (about 3 ms per copy-step); ``"numba"`` (default where numba is installed) runs the
-same source compiled, with the same floats.
+copy by copy (~1.2 ms per copy-step, ~0.8k steps/s); ``"numba"`` (default where numba is
+installed) runs the same source compiled, with the same floats (~3.5 µs per copy-step, ~0.29M
+steps/s from 64 copies on one core; the Box2D-backed version stepped ~40k).
+The ``Box2D`` package is needed only by the tests that cross-check against it.
 """
 
 from __future__ import annotations
