@@ -1,18 +1,22 @@
 """Q-Prop against TRPO on Pendulum-v1: training episodes (env steps, seconds) to reach −300.
 
     python benchmarks/qprop_vs_trpo.py --seeds 0-4
+    python benchmarks/qprop_vs_trpo.py --seeds 0-4 --setting ipg --trpo-steps 250,125
     python benchmarks/qprop_vs_trpo.py --seeds 1 --set eta=fixed --out rows.json
 
-Per seed, in this process one after the other: Q-Prop with its defaults, then TRPO with the
-same settings — every field the two configs share (batch, γ, GAE λ, δ, policy, observation and
-reward normalization, budget) is taken from Q-Prop's defaults, so the only difference is the
-off-policy critic and its control variate. ``--set KEY=VALUE`` (YAML) overrides both,
-``--qprop-set`` Q-Prop only. After every ``--eval-every`` env steps (at the end of an iteration)
-the policy's mean over 20 deterministic episodes (``evaluate(20, seed=123)``) is compared with
-the target; the run stops at the first evaluation that reaches it (``--full``: trains on). The
-episodes counted are the training episodes finished by then, the seconds the training time
-without the evaluations. Prints a row per seed and the ratio TRPO / Q-Prop (> 1: Q-Prop needed
-fewer); ``--out`` writes the rows as JSON.
+Per seed, in this process one after the other: Q-Prop with its defaults (``--setting ipg``:
+plus ``SETTINGS["ipg"]``, IPG's off-policy form), then TRPO with the same settings — every
+field the two configs share (batch, γ, GAE λ, δ, policy, observation and reward normalization,
+budget) is taken from Q-Prop's, so the only difference is the off-policy critic and what it
+feeds the step. ``--trpo-steps 250,125`` runs TRPO once per ``num_steps`` (batch 4 × that)
+with everything else shared, and the ratio is taken against TRPO's best of them: the batch with
+the fewest episodes over all seeds (and, printed too, the per-seed fewest). ``--set KEY=VALUE``
+(YAML) overrides both, ``--qprop-set`` Q-Prop only. After every ``--eval-every`` env steps (at
+the end of an iteration) the policy's mean over 20 deterministic episodes
+(``evaluate(20, seed=123)``) is compared with the target; the run stops at the first evaluation
+that reaches it (``--full``: trains on). The episodes counted are the training episodes finished
+by then, the seconds the training time without the evaluations. Prints a row per seed and the
+ratio TRPO / Q-Prop (> 1: Q-Prop needed fewer); ``--out`` writes the rows as JSON.
 """
 
 from __future__ import annotations
@@ -24,6 +28,16 @@ import os
 from pathlib import Path
 
 import yaml
+
+# Q-Prop overrides on top of its defaults. "ipg": IPG's off-policy form (Gu et al. 2017b,
+# Algorithm 1) — the ν term on replay states — with half of the step from it, 4 × 125-step
+# batches (twice the trust-region steps per sample), one critic step per sample (rllab++'s
+# ratio) and the critic of clipped actions. The shared field (num_steps) goes to TRPO too.
+SETTINGS: dict[str, dict] = {
+    "defaults": {},
+    "ipg": dict(nu=0.5, ipg_states="replay", num_steps=125, qf_updates_ratio=1.0,
+                qf_clip_actions=True),
+}
 
 
 def shared_settings(overrides: dict) -> tuple[dict, dict]:
@@ -79,6 +93,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-every", type=int, default=4_000,
                    help="env steps between evaluations (rounded up to an iteration)")
     p.add_argument("--full", action="store_true", help="train the whole budget")
+    p.add_argument("--setting", choices=sorted(SETTINGS), default="defaults",
+                   help="Q-Prop's overrides (shared fields go to TRPO too)")
+    p.add_argument("--trpo-steps", default="",
+                   help="TRPO's num_steps values, e.g. 250,125 (default: Q-Prop's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override both (YAML value)")
     p.add_argument("--qprop-set", action="append", default=[], metavar="KEY=VALUE",
@@ -87,34 +105,47 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     parse = lambda kvs: {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in kvs)}  # noqa: E731
-    both = parse(args.set)
+    both = {**SETTINGS[args.setting], **parse(args.set)}
     q_kw, t_kw = shared_settings(both)
     q_kw.update(parse(args.qprop_set))
+    t_steps = [int(x) for x in args.trpo_steps.split(",") if x] or [t_kw["num_steps"]]
     if "-" in args.seeds:
         lo, hi = (int(x) for x in args.seeds.split("-"))
         seeds = list(range(lo, hi + 1))
     else:
         seeds = [int(x) for x in args.seeds.split(",")]
     rows = []
-    print(f"Pendulum-v1, target {args.target:g}; shared settings {t_kw}", flush=True)
+    print(f"Pendulum-v1, target {args.target:g}; Q-Prop {q_kw}; TRPO num_steps {t_steps}, "
+          f"shared settings {t_kw}", flush=True)
     for seed in seeds:
         q = reach("qprop", seed, q_kw, args.target, args.eval_every, args.full)
-        t = reach("trpo", seed, t_kw, args.target, args.eval_every, args.full)
-        ratio = (t["episodes"] / q["episodes"] if q["episodes"] and t["episodes"]
-                 else math.nan)
-        rows.append({"seed": seed, "qprop": q, "trpo": t, "ratio_episodes": ratio})
-        print(f"seed {seed}: Q-Prop {fmt(q)} | TRPO {fmt(t)} | TRPO/Q-Prop episodes "
-              f"{ratio:.2f}", flush=True)
+        ts = {n: reach("trpo", seed, {**t_kw, "num_steps": n}, args.target, args.eval_every,
+                       args.full) for n in t_steps}
+        rows.append({"seed": seed, "qprop": q, "trpo": {str(n): t for n, t in ts.items()}})
+        print(f"seed {seed}: Q-Prop {fmt(q)} | " + " | ".join(
+            f"TRPO 4×{n} {fmt(t)}" for n, t in ts.items()), flush=True)
         if args.full:
-            for r in (q, t):
+            for r in (q, *ts.values()):
                 print(f"  {r['algo']:5s} " + " ".join(f"{s // 1000}k:{m:.0f}" for s, m in
                                                       r["curve"]), flush=True)
-    done = [r["ratio_episodes"] for r in rows if not math.isnan(r["ratio_episodes"])]
-    fewer = sum(r["qprop"]["episodes"] is not None and (
-        r["trpo"]["episodes"] is None or r["qprop"]["episodes"] < r["trpo"]["episodes"])
-        for r in rows)
-    print(f"Q-Prop needed fewer episodes on {fewer}/{len(rows)} seeds"
-          + (f"; median ratio {sorted(done)[len(done) // 2]:.2f}" if done else ""), flush=True)
+    inf = float("inf")
+    eps = lambda r: r["episodes"] if r["episodes"] is not None else inf  # noqa: E731
+    totals = {n: sum(eps(r["trpo"][str(n)]) for r in rows) for n in t_steps}
+    best = min(t_steps, key=lambda n: totals[n])
+    print("TRPO episodes over the seeds: " + ", ".join(
+        f"4×{n}: {totals[n]:g}" for n in t_steps) + f"; best batch 4×{best}", flush=True)
+    for label, pick in (("best batch", lambda r: eps(r["trpo"][str(best)])),
+                        ("per-seed best", lambda r: min(eps(t) for t in r["trpo"].values()))):
+        ratios = [pick(r) / eps(r["qprop"]) if eps(r["qprop"]) > 0 else math.nan
+                  for r in rows]
+        fewer = sum(eps(r["qprop"]) < pick(r) for r in rows)
+        done = sorted(x for x in ratios if math.isfinite(x) and x > 0)
+        print(f"against TRPO's {label}: Q-Prop needed fewer episodes on {fewer}/{len(rows)} "
+              f"seeds; TRPO/Q-Prop episodes " + ", ".join(f"{x:.2f}" for x in ratios)
+              + (f"; median {done[len(done) // 2]:.2f}" if done else ""), flush=True)
+        for r, x in zip(rows, ratios):
+            key = "ratio_episodes_" + label.replace(" ", "_").replace("-", "_")
+            r[key] = x if math.isfinite(x) else None
     if args.out:
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(json.dumps(rows, indent=1))
