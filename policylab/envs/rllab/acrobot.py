@@ -21,6 +21,10 @@ link 1; joint order elbow, shoulder. rllab's reset writes the links' angles and 
 velocities but leaves their positions and linear velocities at the hanging construction pose, so
 the elbow joint starts violated by up to ~0.1 ℓ (``reset_mode="rllab"``, the default);
 ``reset_mode="consistent"`` places and moves the links as the drawn angles and rates imply.
+
+The step's sin and cos (arms, observation, reward) are :func:`policylab.envs.rllab._trig.sincos`,
+a polynomial within 1 ulp that the Numba kernel runs too, so the two backends agree bit for bit
+(the reset's draws use ``math.sin`` / ``math.cos``: both backends reset here).
 """
 
 from __future__ import annotations
