@@ -187,15 +187,9 @@ def _clip(v0x, v0y, k0, v1x, v1y, k1, nx, ny, offset, vertex_a):  # noqa: ANN001
 
 
 @kernel
-def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
-    """Manifold of chain edge ``k`` against the car at (px, py), rotation (c, s).
-
-    Writes the manifold into ``mf[k]`` (type, local normal, local point, the points' local
-    points) and returns ``(point count, id0, id1)``.
-    """
-    v1x, v1y = vertex_x(width, k), _VY[k]
-    v2x, v2y = vertex_x(width, k + 1), _VY[k + 1]
-    # the box in the edge's (world) frame (tuples: no allocation in the compiled code)
+def box_world(px, py, c, s):  # noqa: ANN001, ANN201
+    """The car's vertices and outward normals in the world (the edges' frame), as 4-tuples
+    (x, y of the vertices, x, y of the normals): no allocation in the compiled code."""
     bvx = (c * _PVX[0] - s * _PVY[0] + px, c * _PVX[1] - s * _PVY[1] + px,
            c * _PVX[2] - s * _PVY[2] + px, c * _PVX[3] - s * _PVY[3] + px)
     bvy = (s * _PVX[0] + c * _PVY[0] + py, s * _PVX[1] + c * _PVY[1] + py,
@@ -204,15 +198,41 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
            c * _PNX[2] - s * _PNY[2], c * _PNX[3] - s * _PNY[3])
     bny = (s * _PNX[0] + c * _PNY[0], s * _PNX[1] + c * _PNY[1],
            s * _PNX[2] + c * _PNY[2], s * _PNX[3] + c * _PNY[3])
+    return bvx, bvy, bnx, bny
+
+
+@kernel
+def face_apart(width, k, box):  # noqa: ANN001, ANN201
+    """ComputePolygonSeparation's early exit: a box face with both vertices of edge ``k`` more
+    than the radius outside it ends b2CollideEdgeAndPolygon with no points, whatever its edge
+    axis and normal range say (so it is tested first; it holds for most edges of the fat AABB:
+    beside or below the car)."""
+    bvx, bvy, bnx, bny = box
+    v1x, v1y = vertex_x(width, k), _VY[k]
+    v2x, v2y = vertex_x(width, k + 1), _VY[k + 1]
     radius = 2.0 * POLYGON_RADIUS
-    # ComputePolygonSeparation's early exit, taken first: a box face with both edge vertices
-    # more than the radius outside it ends the collision with no points whatever the edge axis
-    # and the normal range say (most edges of the fat AABB: beside or below the car)
     for i in range(4):
         qx, qy = -bnx[i], -bny[i]
         if min(qx * (bvx[i] - v1x) + qy * (bvy[i] - v1y),
                qx * (bvx[i] - v2x) + qy * (bvy[i] - v2y)) > radius:
-            return 0, 0, 0
+            return True
+    return False
+
+
+@kernel
+def collide_edge(width, k, px, py, c, s, box, mf):  # noqa: ANN001, ANN201, C901, PLR0912, PLR0915
+    """Manifold of chain edge ``k`` against the car at (px, py), rotation (c, s), ``box`` =
+    :func:`box_world` of that pose.
+
+    Writes the manifold into ``mf[k]`` (type, local normal, local point, the points' local
+    points) and returns ``(point count, id0, id1)``.
+    """
+    if face_apart(width, k, box):
+        return 0, 0, 0
+    bvx, bvy, bnx, bny = box
+    v1x, v1y = vertex_x(width, k), _VY[k]
+    v2x, v2y = vertex_x(width, k + 1), _VY[k + 1]
+    radius = 2.0 * POLYGON_RADIUS
     has0 = k > 0
     has3 = k < NE - 1
     e1x, e1y, _ = _normalize(v2x - v1x, v2y - v1y)
@@ -389,15 +409,19 @@ def collide_edge(width, k, px, py, c, s, mf):  # noqa: ANN001, ANN201, C901, PLR
 
 
 @kernel
-def update_contact(width, k, px, py, c, s, npts, cid, cimp, mf):  # noqa: ANN001, ANN201
+def update_contact(width, k, px, py, c, s, box, npts, cid, cimp, mf):  # noqa: ANN001, ANN201
     """b2Contact::Update for edge ``k`` (per-copy rows): new manifold, impulses matched by id.
 
-    (c, s): the car's rotation at angle a, ``(cos a, sin a)`` (b2Rot::Set).
+    (c, s): the car's rotation at angle a, ``(cos a, sin a)`` (b2Rot::Set); ``box``: its
+    :func:`box_world`. A contact without points whose edge is :func:`face_apart` stays as it
+    is (no points, ids and impulses zero), so it is not re-collided.
     """
+    if npts[k] == 0 and face_apart(width, k, box):
+        return False
     old_n = npts[k]
     o0, o1 = cid[k, 0], cid[k, 1]
     on0, on1, ot0, ot1 = cimp[k, 0], cimp[k, 1], cimp[k, 2], cimp[k, 3]
-    n, id0, id1 = collide_edge(width, k, px, py, c, s, mf)
+    n, id0, id1 = collide_edge(width, k, px, py, c, s, box, mf)
     for j in range(2):
         kid = id0 if j == 0 else id1
         ni = ti = 0.0
@@ -1228,7 +1252,8 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
         alpha0 = min_alpha
         sw[3], sw[4], sw[5] = sw[0], sw[1], sw[2]
         cq, sq = math.cos(sw[5]), math.sin(sw[5])
-        touching = update_contact(width, min_k, sw[3], sw[4], cq, sq, npts, cid, cimp, mf)
+        box = box_world(sw[3], sw[4], cq, sq)
+        touching = update_contact(width, min_k, sw[3], sw[4], cq, sq, box, npts, cid, cimp, mf)
         tscr[min_k, _TEN] = 1.0
         tscr[min_k, _TFLAG] = 0.0
         tscr[min_k, _TCOUNT] += 1.0
@@ -1247,7 +1272,7 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
             k = order[j]
             if tscr[k, _TISL] != 0.0:
                 continue
-            touching = update_contact(width, k, sw[3], sw[4], cq, sq, npts, cid, cimp, mf)
+            touching = update_contact(width, k, sw[3], sw[4], cq, sq, box, npts, cid, cimp, mf)
             tscr[k, _TEN] = 1.0
             if not touching:
                 continue
@@ -1295,12 +1320,13 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
     # 1. Collide: destroy what left the broad phase, update the rest
     n = 0
     f0, f1, f2, f3 = fat[0], fat[1], fat[2], fat[3]
+    box = box_world(px, py, c, s)
     for j in range(ncon):
         k = order[j]
         if _edge_overlaps(width, k, f0, f1, f2, f3):
             order[n] = k
             n += 1
-            update_contact(width, k, px, py, c, s, npts, cid, cimp, mf)
+            update_contact(width, k, px, py, c, s, box, npts, cid, cimp, mf)
             tscr[k, _TEN] = 1.0
         else:
             npts[k] = 0
