@@ -1,7 +1,7 @@
 """Numba kernels: the cart-pole and acrobot steps of ``cartpole.py`` / ``acrobot.py``, compiled.
 
 The NumPy code in those modules is the reference; these kernels are its speed path
-(``backend="numba"``, the default where ``numba`` is installed: ``pip install policylab[fast]``).
+(``backend="numba"``, the default where ``numba`` imports; it is a dependency of policylab).
 NumPy spends a step on a chain of ~200 (cart-pole) or ~2,000 (acrobot) whole-array operations,
 each a pass over the N copies with its own call overhead; here one compiled call runs the whole
 step (action clip, every frame-skip substep, warm start, velocity sweeps, speed clamps, position

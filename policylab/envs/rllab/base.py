@@ -23,9 +23,10 @@ tasks, copy ``i`` of an NO env does not replay the single env seeded ``seed + i`
 reproducible from the seed.
 
 Speed path. The cart-poles and the acrobot also have compiled kernels
-(:mod:`policylab.envs.rllab._kernels`, Numba) of the same step, operation for operation:
-``backend="auto"`` (default) uses them where ``numba`` is installed (``pip install
-policylab[fast]``), ``"numpy"`` always runs the NumPy code here, ``"numba"`` requires the kernels.
+(:mod:`policylab.envs.rllab._kernels`, Numba) of the same step, operation for operation (Mountain
+Car compiles its own contact step, :mod:`policylab.envs.rllab._contact`):
+``backend="auto"`` (default) uses them where ``numba`` imports (a dependency of policylab; NumPy
+where it is missing), ``"numpy"`` always runs the NumPy code here, ``"numba"`` requires them.
 With them a step of the noise-free variants is one kernel call (clip, physics, reward,
 termination, step count, float32 observation) and resets draw in a kernel from each copy's own
 generator; ``-NO`` runs the kernel physics under this module's FIFO and noise.
@@ -166,7 +167,7 @@ class RllabVectorEnv(NativeVectorEnv):
         if numba_kernels() is None:
             if backend == "numba":
                 raise EnvError(
-                    "backend='numba' needs the numba package: pip install policylab[fast] "
+                    "backend='numba' needs the numba package: pip install numba "
                     "(or pass backend='numpy')"
                 )
             return "numpy"

@@ -2,9 +2,9 @@
 them: bodies, fixtures and joints created in the files' order, default world (gravity (0, −10),
 warm starting, continuous physics, sleeping allowed).
 
-They are the oracle the native NumPy ports are tested against and the backend of
-:class:`~policylab.envs.rllab.mountain_car.MountainCarBox2DVectorEnv`. ``Box2D`` is imported on
-first use (the ``box2d`` extra).
+They are the oracle the native ports (cart-poles, acrobot, and Mountain Car's contact step in
+:mod:`policylab.envs.rllab._contact`) are tested against; no env steps them. ``Box2D`` is
+imported on first use (the ``box2d`` extra, needed by those tests only).
 """
 
 from __future__ import annotations
