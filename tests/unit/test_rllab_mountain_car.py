@@ -243,3 +243,40 @@ def test_nonfinite_state_raises_the_clear_error() -> None:
     venv.set_state(state)
     with pytest.raises(EnvError, match="environment copy 1 returned a NaN"):
         venv.step(np.zeros((2, 1)))
+
+
+# sha256 of a 16-copy MountainCar-SI-v0 run (seed 7, horizon 120: two resets per copy and SI
+# track widths, half the copies energy-pumping up the flanks, half random) through 300 steps:
+# every step's outputs and the whole env state, contact arrays included. Recorded from the
+# kernel before its exact culls (the EP collider skipped where the manifold is provably empty,
+# edge ranges by index arithmetic, ...); they must not change one float. It pins this
+# platform's libm (``math.cos``/``math.sin``): a platform whose libm rounds differently would
+# show here first.
+GOLDEN_SHA256 = "62252163713fbf011245dca68152a02e758cfddfdb53140e18a4bb3ce8bac25f"
+
+
+def _golden_digest(backend: str) -> str:
+    import hashlib
+
+    n = 16
+    env = native_class("MountainCar-SI-v0")(num_envs=n, max_episode_steps=120, backend=backend)
+    h = hashlib.sha256()
+    h.update(env.reset_arrays(seed=7).tobytes())
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        pump = np.clip(np.sign(env.state[4]) + 0.5 * rng.standard_normal(n), -1, 1)
+        rand = rng.uniform(-1, 1, n)
+        act = np.where(np.arange(n) % 2 == 0, pump, rand).reshape(n, 1)
+        for x in env.step_arrays(act):
+            h.update(np.ascontiguousarray(x).tobytes())
+        arrays, _ = env.get_state_arrays()
+        for k in sorted(arrays):
+            h.update(np.ascontiguousarray(arrays[k]).tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_the_kernel_reproduces_the_recorded_trajectory_bit_for_bit(backend: str) -> None:
+    if backend == "numba" and ct.compiled() is None:
+        pytest.skip("numba is not installed")
+    assert _golden_digest(backend) == GOLDEN_SHA256
