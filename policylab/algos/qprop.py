@@ -26,6 +26,12 @@ surrogate whose gradient this is,
 
     L(θ) = (1 − ν) E[π_θ/π_old · (Â − ηĀ)] + E[((1 − ν) η + ν) Q_w(s, μ_θ(s))],
 
+or, in IPG's off-policy form (``ipg_states="replay"``, Gu et al. 2017b, Algorithm 1), with the
+ν term over states s ~ β drawn from the replay,
+
+    L(θ) = (1 − ν) {E_ρπ[π_θ/π_old · (Â − ηĀ)] + E_ρπ[η Q_w(s, μ_θ(s))]}
+           + ν E_ρβ[Q_w(s, μ_θ(s))],
+
 takes TRPO's KL-constrained natural-gradient step (conjugate gradient, β = sqrt(2δ/sᵀFs),
 backtracking line search: ``policylab.optim.trust_region``). Like rllab++, (Â − ηĀ) is
 centred and scaled by its standard deviation; unlike rllab++, the analytic term is scaled by the
@@ -34,7 +40,8 @@ depend on the gradient's scale).
 
 The critic: y = r + γ (1 − terminated) Q_w̄(s', μ_θ(s')), the next action the current policy's
 mean (no target policy), a Polyak target Q_w̄ (τ = 0.005; rllab++ 0.001); ``qf_updates_ratio``
-× batch size Adam steps on uniform replay minibatches per iteration, before the policy step. Box
+× batch size Adam steps on uniform replay minibatches per iteration, before the policy step.
+``qf_clip_actions`` feeds Q_w the action clipped to the box, as the environment applies it. Box
 actions only.
 """
 
