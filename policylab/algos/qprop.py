@@ -113,8 +113,8 @@ class Config(trpo.Config):
     qf_clip_actions: bool = False
     """Feed Q_w the action clipped to the action box, as the environment applies it, so
     Q_w(s, a) = Q_w(s, clip(a)) like the true Q and ∇_a Q_w is 0 outside the box rather than an
-    extrapolation. Without it the ν term pushed the mean out of the box (Pendulum, seed 4, ν = 1:
-    mean |μ| 4.0, 78 % of states outside [−1, 1] after 16k steps, never reaching −300)."""
+    extrapolation. Without it the ν term pushed the mean out of the box (Pendulum, seed 4, ν = 1,
+    no reward normalization: 78 % of states with |μ| > 1 after 16k steps, never −300)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions."""
     learning_starts: int = 1_000
