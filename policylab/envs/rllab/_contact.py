@@ -1216,10 +1216,14 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
         tscr[k, _TFLAG], tscr[k, _TVAL], tscr[k, _TCOUNT] = 0.0, 1.0, 0.0
         tscr[k, _TEN], tscr[k, _TISL] = 1.0, 0.0
     ev, swn, xf, cache = tk[0:4], tk[4:10], tk[10:18], tk[18:26]
+    toi_far = (math.sqrt(HX * HX + HY * HY) + max(LINEAR_SLOP, 2.0 * POLYGON_RADIUS
+               - 3.0 * LINEAR_SLOP) + 0.25 * LINEAR_SLOP + 1e-6 + 1e-9)
     while True:
         min_k = -1
         min_alpha = 1.0
         normalized_sweep(sw, swn, xf)
+        plox, phix = min(swn[0], swn[3]), max(swn[0], swn[3])
+        ploy, phiy = min(swn[1], swn[4]), max(swn[1], swn[4])
         for j in range(n):
             k = order[j]
             if tscr[k, _TEN] == 0.0 or tscr[k, _TCOUNT] > MAX_SUB_STEPS:
@@ -1227,9 +1231,22 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
             if tscr[k, _TFLAG] != 0.0:
                 alpha = tscr[k, _TVAL]
             else:
-                ev[0], ev[1] = vertex_x(width, k), _VY[k]
-                ev[2], ev[3] = vertex_x(width, k + 1), _VY[k + 1]
+                ax, ay = vertex_x(width, k), _VY[k]
+                bx, by = vertex_x(width, k + 1), _VY[k + 1]
                 alpha = 1.0
+                # The centre's path lies in [plox, phix] x [ploy, phiy], the edge in its own
+                # box (ax < bx: the vertices' x grow with k): the larger gap between the two
+                # boxes along x or y is at most the path-to-edge distance of surely_apart's
+                # bound (1), and the boxes are disjoint, so its path-crossing case cannot
+                # occur. So a gap above R + target + tolerance (+ 1e-9 for rounding, far above
+                # the 1e-16 relative error of either computation) means surely_apart returns
+                # True: alpha = 1 either way, without its square roots.
+                gap = max(ax - phix, plox - bx, min(ay, by) - phiy, ploy - max(ay, by))
+                if gap > toi_far:
+                    tscr[k, _TVAL] = alpha
+                    tscr[k, _TFLAG] = 1.0
+                    continue
+                ev[0], ev[1], ev[2], ev[3] = ax, ay, bx, by
                 if not surely_apart(ev[0], ev[1], ev[2], ev[3], swn[0], swn[1], xf[2], xf[3],
                                     swn[3], swn[4], xf[6], xf[7], swn[2], swn[5]):
                     touching, beta = time_of_impact(ev, swn, xf, cache, sv, save)
@@ -1326,7 +1343,10 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
         if _edge_overlaps(width, k, f0, f1, f2, f3):
             order[n] = k
             n += 1
-            update_contact(width, k, px, py, c, s, box, npts, cid, cimp, mf)
+            # update_contact's own first test, taken here: most contacts are pointless and
+            # face-apart, and the call (array arguments) costs more than the test
+            if npts[k] != 0 or not face_apart(width, k, box):
+                update_contact(width, k, px, py, c, s, box, npts, cid, cimp, mf)
             tscr[k, _TEN] = 1.0
         else:
             npts[k] = 0
