@@ -211,12 +211,19 @@ def face_apart(width, k, box):  # noqa: ANN001, ANN201
     v1x, v1y = vertex_x(width, k), _VY[k]
     v2x, v2y = vertex_x(width, k + 1), _VY[k + 1]
     radius = 2.0 * POLYGON_RADIUS
-    for i in range(4):
-        qx, qy = -bnx[i], -bny[i]
-        if min(qx * (bvx[i] - v1x) + qy * (bvy[i] - v1y),
-               qx * (bvx[i] - v2x) + qy * (bvy[i] - v2y)) > radius:
-            return True
-    return False
+    # the four faces written out (constant tuple indices: no loop over a spilled tuple)
+    return (_face_gap(bnx[0], bny[0], bvx[0], bvy[0], v1x, v1y, v2x, v2y) > radius
+            or _face_gap(bnx[1], bny[1], bvx[1], bvy[1], v1x, v1y, v2x, v2y) > radius
+            or _face_gap(bnx[2], bny[2], bvx[2], bvy[2], v1x, v1y, v2x, v2y) > radius
+            or _face_gap(bnx[3], bny[3], bvx[3], bvy[3], v1x, v1y, v2x, v2y) > radius)
+
+
+@kernel
+def _face_gap(nx, ny, bx, by, v1x, v1y, v2x, v2y):  # noqa: ANN001, ANN202
+    """ComputePolygonSeparation's separation of the edge (v1, v2) along box face normal
+    (nx, ny) through box vertex (bx, by): the nearer vertex's distance outside the face."""
+    qx, qy = -nx, -ny
+    return min(qx * (bx - v1x) + qy * (by - v1y), qx * (bx - v2x) + qy * (by - v2y))
 
 
 @kernel
@@ -534,69 +541,73 @@ def _apply2(vx, vy, w, d1, d2, nx, ny, r1x, r1y, r2x, r2y):  # noqa: ANN001, ANN
 
 
 @kernel
-def _solve_velocity(n_isl, vx, vy, w, vc):  # noqa: ANN001, ANN202
-    """One b2ContactSolver::SolveVelocityConstraints sweep (body A static)."""
-    for j in range(n_isl):
-        row = vc[j]
-        nx, ny = row[_VNX], row[_VNY]
-        tx, ty = ny, -nx
-        pc = int(row[_VPC])
-        for p in range(pc):
-            rbx, rby = row[_VR0X + 2 * p], row[_VR0Y + 2 * p]
-            dvx, dvy = vx - w * rby, vy + w * rbx
-            vt = dvx * tx + dvy * ty - 0.0
-            lam = row[_VTM0 + p] * (-vt)
-            max_f = FRICTION * row[_VN0 + p]
-            new = min(max(row[_VT0 + p] + lam, -max_f), max_f)
-            lam = new - row[_VT0 + p]
-            row[_VT0 + p] = new
-            qx, qy = lam * tx, lam * ty
-            vx += INV_MASS * qx
-            vy += INV_MASS * qy
-            w += INV_I * (rbx * qy - rby * qx)
-        if pc == 1:
-            rbx, rby = row[_VR0X], row[_VR0Y]
-            dvx, dvy = vx - w * rby, vy + w * rbx
-            vn = dvx * nx + dvy * ny
-            lam = -row[_VNM0] * (vn - row[_VB0])
-            new = max(row[_VN0] + lam, 0.0)
-            lam = new - row[_VN0]
-            row[_VN0] = new
-            qx, qy = lam * nx, lam * ny
-            vx += INV_MASS * qx
-            vy += INV_MASS * qy
-            w += INV_I * (rbx * qy - rby * qx)
-        else:
-            r1x, r1y, r2x, r2y = row[_VR0X], row[_VR0Y], row[_VR1X], row[_VR1Y]
-            a1, a2 = row[_VN0], row[_VN1]
-            vn1 = (vx - w * r1y) * nx + (vy + w * r1x) * ny
-            vn2 = (vx - w * r2y) * nx + (vy + w * r2x) * ny
-            b1 = vn1 - row[_VB0]
-            b2 = vn2 - row[_VB1]
-            k11, k12, k22 = row[_VK11], row[_VK12], row[_VK22]
-            b1 -= k11 * a1 + k12 * a2
-            b2 -= k12 * a1 + k22 * a2
-            # case 1: both points active
-            x1 = -(row[_VI11] * b1 + row[_VI12] * b2)
-            x2 = -(row[_VI21] * b1 + row[_VI22] * b2)
-            if not (x1 >= 0.0 and x2 >= 0.0):
-                # case 2: point 1 only
-                x1 = -row[_VNM0] * b1
-                x2 = 0.0
-                vn2 = k12 * x1 + b2
-                if not (x1 >= 0.0 and vn2 >= 0.0):
-                    # case 3: point 2 only
-                    x1 = 0.0
-                    x2 = -row[_VNM1] * b2
-                    vn1 = k12 * x2 + b1
-                    if not (x2 >= 0.0 and vn1 >= 0.0):
-                        # case 4: none
+def _solve_velocity(n_isl, iters, vx, vy, w, vc):  # noqa: ANN001, ANN202, C901
+    """``iters`` b2ContactSolver::SolveVelocityConstraints sweeps (body A static).
+
+    (All sweeps in one call, ``vc[j, col]`` rather than row views: the calls and views cost
+    as much as the arithmetic of a few contacts.)
+    """
+    for _ in range(iters):
+        for j in range(n_isl):
+            nx, ny = vc[j, _VNX], vc[j, _VNY]
+            tx, ty = ny, -nx
+            pc = int(vc[j, _VPC])
+            for p in range(pc):
+                rbx, rby = vc[j, _VR0X + 2 * p], vc[j, _VR0Y + 2 * p]
+                dvx, dvy = vx - w * rby, vy + w * rbx
+                vt = dvx * tx + dvy * ty - 0.0
+                lam = vc[j, _VTM0 + p] * (-vt)
+                max_f = FRICTION * vc[j, _VN0 + p]
+                new = min(max(vc[j, _VT0 + p] + lam, -max_f), max_f)
+                lam = new - vc[j, _VT0 + p]
+                vc[j, _VT0 + p] = new
+                qx, qy = lam * tx, lam * ty
+                vx += INV_MASS * qx
+                vy += INV_MASS * qy
+                w += INV_I * (rbx * qy - rby * qx)
+            if pc == 1:
+                rbx, rby = vc[j, _VR0X], vc[j, _VR0Y]
+                dvx, dvy = vx - w * rby, vy + w * rbx
+                vn = dvx * nx + dvy * ny
+                lam = -vc[j, _VNM0] * (vn - vc[j, _VB0])
+                new = max(vc[j, _VN0] + lam, 0.0)
+                lam = new - vc[j, _VN0]
+                vc[j, _VN0] = new
+                qx, qy = lam * nx, lam * ny
+                vx += INV_MASS * qx
+                vy += INV_MASS * qy
+                w += INV_I * (rbx * qy - rby * qx)
+            else:
+                r1x, r1y, r2x, r2y = vc[j, _VR0X], vc[j, _VR0Y], vc[j, _VR1X], vc[j, _VR1Y]
+                a1, a2 = vc[j, _VN0], vc[j, _VN1]
+                vn1 = (vx - w * r1y) * nx + (vy + w * r1x) * ny
+                vn2 = (vx - w * r2y) * nx + (vy + w * r2x) * ny
+                b1 = vn1 - vc[j, _VB0]
+                b2 = vn2 - vc[j, _VB1]
+                k11, k12, k22 = vc[j, _VK11], vc[j, _VK12], vc[j, _VK22]
+                b1 -= k11 * a1 + k12 * a2
+                b2 -= k12 * a1 + k22 * a2
+                # case 1: both points active
+                x1 = -(vc[j, _VI11] * b1 + vc[j, _VI12] * b2)
+                x2 = -(vc[j, _VI21] * b1 + vc[j, _VI22] * b2)
+                if not (x1 >= 0.0 and x2 >= 0.0):
+                    # case 2: point 1 only
+                    x1 = -vc[j, _VNM0] * b1
+                    x2 = 0.0
+                    vn2 = k12 * x1 + b2
+                    if not (x1 >= 0.0 and vn2 >= 0.0):
+                        # case 3: point 2 only
                         x1 = 0.0
-                        x2 = 0.0
-                        if not (b1 >= 0.0 and b2 >= 0.0):
-                            continue  # no solution: Box2D gives up for this sweep
-            vx, vy, w = _apply2(vx, vy, w, x1 - a1, x2 - a2, nx, ny, r1x, r1y, r2x, r2y)
-            row[_VN0], row[_VN1] = x1, x2
+                        x2 = -vc[j, _VNM1] * b2
+                        vn1 = k12 * x2 + b1
+                        if not (x2 >= 0.0 and vn1 >= 0.0):
+                            # case 4: none
+                            x1 = 0.0
+                            x2 = 0.0
+                            if not (b1 >= 0.0 and b2 >= 0.0):
+                                continue  # no solution: Box2D gives up for this sweep
+                vx, vy, w = _apply2(vx, vy, w, x1 - a1, x2 - a2, nx, ny, r1x, r1y, r2x, r2y)
+                vc[j, _VN0], vc[j, _VN1] = x1, x2
     return vx, vy, w
 
 
@@ -1307,8 +1318,7 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
         sw[0], sw[1], sw[2] = px, py, pa
         vx, vy, w = st[3], st[4], st[5]
         _init_velocity(isl, n_isl, px, py, pa, vx, vy, w, npts, cimp, mf, vc, False)
-        for _ in range(VEL_ITERS):
-            vx, vy, w = _solve_velocity(n_isl, vx, vy, w, vc)
+        vx, vy, w = _solve_velocity(n_isl, VEL_ITERS, vx, vy, w, vc)
         px, py, pa, vx, vy, w = _integrate(h, px, py, pa, vx, vy, w)
         sw[3], sw[4], sw[5] = px, py, pa
         st[0], st[1], st[2], st[3], st[4], st[5] = px, py, pa, vx, vy, w
@@ -1359,8 +1369,7 @@ def step_copy(width, st, u, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl
     n_isl = _island(order, n, npts, tscr, isl)
     _init_velocity(isl, n_isl, px, py, pa, vx, vy, w, npts, cimp, mf, vc, True)
     vx, vy, w = _warm_start(n_isl, vx, vy, w, vc)
-    for _ in range(VEL_ITERS):
-        vx, vy, w = _solve_velocity(n_isl, vx, vy, w, vc)
+    vx, vy, w = _solve_velocity(n_isl, VEL_ITERS, vx, vy, w, vc)
     _store_impulses(isl, n_isl, cimp, vc)
     px, py, pa, vx, vy, w = _integrate(DT, px, py, pa, vx, vy, w)
     solved = False
