@@ -1406,7 +1406,6 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
 
     A copy whose pose or velocity is not finite is left as it is (the caller reports it).
     """
-    n_copies = s.shape[1]
     mf = np.zeros((NE, MF_COLS))
     vc = np.zeros((NE, VC_COLS))
     tscr = np.zeros((NE, T_COLS))
@@ -1414,6 +1413,16 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
     sw = np.zeros(6)
     st = np.zeros(7)
     tk, sv, save = np.zeros(26), np.zeros((3, 7)), np.zeros((2, 3), dtype=np.int64)
+    _physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
+                  tscr, isl, sw, st, tk, sv, save)
+
+
+@kernel
+def _physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
+                  tscr, isl, sw, st, tk, sv, save):  # noqa: ANN001, ANN202
+    """:func:`physics`'s loop over the copies, compiled without reference counting: the per-copy
+    row views it passes on cost no atomic count updates here."""
+    n_copies = s.shape[1]
     for i in range(n_copies):
         finite = True
         for r in range(8):
