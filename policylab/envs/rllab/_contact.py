@@ -1092,6 +1092,37 @@ def surely_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, a0, a1):  # noq
 
 
 @kernel
+def line_apart(ax, ay, bx, by, cx, cy, ca, sa, dx, dy, cb, sb, a0, a1):  # noqa: ANN001, ANN201, PLR0913
+    """surely_apart's quick bound (2) without its square root and division: True only where
+    that bound holds with room to spare, so surely_apart returns True too.
+
+    With the edge's normal unnormalized, n = L u (L = |b − a|), every distance and half-extent
+    of bound (2) is L times its own: it holds iff g = min |n·(c − a)|, |n·(d − a)| − (H₀ + H₁)/2
+    exceeds L (target + tol + R |Δa| / 2) (the centre on one side follows, as g > 0). Here
+    g² must exceed L² (…)² by the factor 1 + 1e-6: a margin of at least ~3e-9 m (the target
+    term alone is 6.25e-3 m) against rounding errors of ~1e-15 m in either computation, so
+    surely_apart's own float evaluation of the bound, and its sign test d₀ d₁ > 0, agree.
+    """
+    limit = max(LINEAR_SLOP, 2.0 * POLYGON_RADIUS - 3.0 * LINEAR_SLOP) + 0.25 * LINEAR_SLOP + 1e-6
+    radius = math.sqrt(HX * HX + HY * HY)
+    nx, ny = -(by - ay), bx - ax
+    ee = nx * nx + ny * ny
+    if ee < 1e-6:  # edges shorter than 1 mm: leave them to surely_apart
+        return False
+    e0 = (cx - ax) * nx + (cy - ay) * ny
+    e1 = (dx - ax) * nx + (dy - ay) * ny
+    if e0 * e1 <= 0.0:
+        return False
+    hh = (HX * abs(nx * ca + ny * sa) + HY * abs(-nx * sa + ny * ca)
+          + HX * abs(nx * cb + ny * sb) + HY * abs(-nx * sb + ny * cb))
+    g = min(abs(e0), abs(e1)) - 0.5 * hh
+    if g <= 0.0:
+        return False
+    kk = limit + 0.5 * radius * abs(a1 - a0)
+    return g * g > ee * kk * kk * (1.0 + 1e-6)
+
+
+@kernel
 def _xf_at(swn, xf, t):  # noqa: ANN001, ANN202
     """_sweep_xf(swn, t), read from ``xf`` at t = 0 and 1 (the same floats)."""
     if t == 0.0:
@@ -1254,6 +1285,11 @@ def _solve_toi(width, st, fat, order, ncon, npts, cid, cimp, mf, vc, tscr, isl, 
                 # True: alpha = 1 either way, without its square roots.
                 gap = max(ax - phix, plox - bx, min(ay, by) - phiy, ploy - max(ay, by))
                 if gap > toi_far:
+                    tscr[k, _TVAL] = alpha
+                    tscr[k, _TFLAG] = 1.0
+                    continue
+                if line_apart(ax, ay, bx, by, swn[0], swn[1], xf[2], xf[3], swn[3], swn[4],
+                              xf[6], xf[7], swn[2], swn[5]):
                     tscr[k, _TVAL] = alpha
                     tscr[k, _TFLAG] = 1.0
                     continue
