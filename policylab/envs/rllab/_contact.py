@@ -1449,15 +1449,27 @@ def physics(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done): 
     sw = np.zeros(6)
     st = np.zeros(7)
     tk, sv, save = np.zeros(26), np.zeros((3, 7)), np.zeros((2, 3), dtype=np.int64)
-    _physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
-                  tscr, isl, sw, st, tk, sv, save)
+    physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
+                 tscr, isl, sw, st, tk, sv, save)
+
+
+def scratch() -> tuple[np.ndarray, ...]:
+    """The scratch arrays of :func:`physics_loop` (mf, vc, tscr, isl, sw, st, tk, sv, save).
+
+    A caller may keep them across calls: every step reads only what it wrote in that step
+    (the copies already share them in turn), except the tscr flags that FindNewContacts
+    clears after use, zero from here.
+    """
+    return (np.zeros((NE, MF_COLS)), np.zeros((NE, VC_COLS)), np.zeros((NE, T_COLS)),
+            np.zeros(NE, dtype=np.int64), np.zeros(6), np.zeros(7), np.zeros(26),
+            np.zeros((3, 7)), np.zeros((2, 3), dtype=np.int64))
 
 
 @kernel
-def _physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
-                  tscr, isl, sw, st, tk, sv, save):  # noqa: ANN001, ANN202
-    """:func:`physics`'s loop over the copies, compiled without reference counting: the per-copy
-    row views it passes on cost no atomic count updates here."""
+def physics_loop(s, fat, order, ncon, npts, cid, cimp, u, goal_x, max_x, rew, done, mf, vc,
+                 tscr, isl, sw, st, tk, sv, save):  # noqa: ANN001, ANN201
+    """:func:`physics` with the :func:`scratch` arrays passed in, compiled without reference
+    counting: the per-copy row views it passes on cost no atomic count updates here."""
     n_copies = s.shape[1]
     for i in range(n_copies):
         finite = True

@@ -139,9 +139,11 @@ class MountainCarVectorEnv(RllabVectorEnv):
     def _physics(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = self.num_envs
         rew, done = np.empty(n), np.empty(n, dtype=bool)
-        self._mod().physics(self.state, self._fat, self._order, self._ncon, self._npts,
-                            self._cid, self._cimp, np.ascontiguousarray(u, dtype=np.float64),
-                            GOAL_X, MAX_X, rew, done)
+        if getattr(self, "_scratch", None) is None:  # kept across steps: ~60 kB not re-zeroed
+            self._scratch = ct.scratch()
+        self._mod().physics_loop(self.state, self._fat, self._order, self._ncon, self._npts,
+                                 self._cid, self._cimp, np.ascontiguousarray(u, dtype=np.float64),
+                                 GOAL_X, MAX_X, rew, done, *self._scratch)
         return rew, done
 
     def _kernel_step(self, u: np.ndarray, horizon: int, rew: np.ndarray, term: np.ndarray,
