@@ -48,18 +48,22 @@ actions only.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import Tensor
 
 from policylab.algos import trpo
+from policylab.algos.pcl import BoundedActorCritic
 from policylab.config import in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, explained_variance, normalize
 from policylab.data.replay import ReplayBuffer
 from policylab.envs.spaces import obs_dim
+from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
 from policylab.nn.qnets import EnsembleQ, polyak
 from policylab.registry import register
@@ -115,6 +119,12 @@ class Config(trpo.Config):
     Q_w(s, a) = Q_w(s, clip(a)) like the true Q and ∇_a Q_w is 0 outside the box rather than an
     extrapolation. Without it the ν term pushed the mean out of the box (Pendulum, seed 4, ν = 1,
     no reward normalization: 78 % of states with |μ| > 1 after 16k steps, never −300)."""
+    bound_mean: bool = False
+    """Box: the Gaussian's mean through tanh into the (rescaled) action box [−1, 1], as ACER's
+    and PCL's ``bound_mean``. With clipped actions neither the likelihood-ratio term nor the
+    clipped critic's ∇_a Q (0 outside the box) pulls a mean that left the box back. TRPO's
+    Fisher-vector product then goes through the tanh: the autograd one (the closed form
+    assumes the plain MLP mean)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions."""
     learning_starts: int = 1_000
@@ -129,6 +139,12 @@ class Config(trpo.Config):
         positive(self, "qf_learning_rate", "qf_batch_size", "buffer_size")
         non_negative(self, "qf_updates_ratio", "learning_starts", "eta_value")
         in_range(self, "qf_tau", 0.0, 1.0, lo_open=True)
+        if self.bound_mean and self.policy != "mlp":
+            raise ConfigError(f"bound_mean needs policy='mlp' (got policy={self.policy!r}); "
+                              "set bound_mean=False for a recurrent policy.")
+        if self.bound_mean and self.fvp == "closed_form":
+            raise ConfigError("fvp='closed_form' assumes the plain MLP mean, not tanh of it; "
+                              "use fvp='auto' or 'autograd' with bound_mean.")
 
 
 # ----------------------------------------------------------------------------- losses
@@ -206,7 +222,9 @@ def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | BoxQ | Non
         return qprop_surrogate(torch.exp(d.log_prob(act) - logp_old), raw, q_mu, eta, nu,
                                scale, q_off)
 
-    stats = trpo.policy_step(cfg, policy, obs, act, adv, objective=objective)
+    # the closed-form FVP would skip the tanh of a bounded mean: the autograd product
+    step_cfg = dataclasses.replace(cfg, fvp="autograd") if cfg.bound_mean else cfg
+    stats = trpo.policy_step(step_cfg, policy, obs, act, adv, objective=objective)
     return {**stats, "eta_mean": float(eta.mean()), "cv_corr": _corr(adv, cv)}
 
 
@@ -249,6 +267,10 @@ class BoxQ(torch.nn.Module):
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
+    if cfg.bound_mean and isinstance(action_space, gym.spaces.Box):
+        return BoundedActorCritic(observation_space, action_space, hidden=cfg.hidden,
+                                  activation=cfg.activation, log_std_init=cfg.log_std_init,
+                                  critic=cfg.baseline == "value")
     return trpo.build_policy(cfg, observation_space, action_space)
 
 

@@ -250,3 +250,47 @@ def test_ipg_replay_resume_equals_uninterrupted(tmp_path):
     assert not all(torch.equal(a[k], other[k]) for k in a)  # the replay states mattered
     rows = list(csv.DictReader(open(tmp_path / "r" / "progress.csv")))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+
+
+def _bounded_batch(seed=0, B=64):
+    obs_space = gym.spaces.Box(-1, 1, (3,))
+    act_space = gym.spaces.Box(-1, 1, (2,))
+    torch.manual_seed(seed)
+    policy = qprop.build_policy(qprop.Config(bound_mean=True, hidden=(8,)), obs_space, act_space)
+    obs = 3.0 * torch.randn(B, 3)
+    act = policy.act(obs)
+    return policy, obs, act, torch.randn(B)
+
+
+def test_bound_mean_keeps_the_mean_in_the_box():
+    policy, obs, _, _ = _bounded_batch()
+    with torch.no_grad():
+        policy.pi.mean.bias.fill_(5.0)  # the head's output far outside [−1, 1]
+        mean = policy.dist(obs).mean
+        act = policy(obs)
+    assert float(mean.abs().max()) < 1.0 and torch.equal(act, mean)
+
+
+def test_bound_mean_step_is_trpos_step_with_the_autograd_fvp():
+    """With bound_mean (ν = 0, η = 0: TRPO's surrogate) the step equals trpo.policy_step with
+    the autograd FVP through tanh; the closed form (plain MLP mean) would give another step."""
+    policy, obs, act, adv = _bounded_batch(2)
+    with torch.no_grad():  # means near the bound, where tanh' is far from 1
+        policy.pi.mean.bias.fill_(1.0)
+    twin, plain = copy.deepcopy(policy), copy.deepcopy(policy)
+    cfg = qprop.Config(eta="fixed", eta_value=0.0, nu=0.0, bound_mean=True)  # fvp 'auto'
+    qprop.policy_step(cfg, policy, EnsembleQ(3, 2, (8,), 1), obs, act, adv)
+    trpo.policy_step(trpo.Config(fvp="autograd"), twin, obs, act, normalize(adv))
+    trpo.policy_step(trpo.Config(fvp="closed_form"), plain, obs, act, normalize(adv))
+    for p, q in zip(policy.actor_parameters(), twin.actor_parameters()):
+        assert torch.equal(p, q)
+    moved = (policy.pi.mean.weight - _bounded_batch(2)[0].pi.mean.weight).detach().abs().max()
+    assert float(moved) > 1e-3
+    assert float((policy.pi.mean.weight - plain.pi.mean.weight).detach().abs().max()) > 0.1 * moved
+
+
+@pytest.mark.parametrize("bad", [{"bound_mean": True, "fvp": "closed_form"},
+                                 {"bound_mean": True, "policy": "gru"}])
+def test_bound_mean_options_validated(bad):
+    with pytest.raises(ConfigError, match="bound_mean"):
+        build_config(qprop.Config, bad)
