@@ -39,7 +39,7 @@ env_steps_per_second:
   quick:
     rllab/CartPoleBalancing-v0: 236390  # 5 copies
     rllab/CartPoleSwingUp-v0: 318498  # 5 copies
-    rllab/MountainCar-v0: 135313  # 5 copies (native contact kernel, exact culls; was 133,259 before them in the same run, 37,431 on Box2D)
+    rllab/MountainCar-v0: 139313  # 5 copies (native contact kernel, exact culls; was 119,795 before them in the same run, 37,431 on Box2D)
     rllab/AcrobotSwingUp-v0: 302690  # 5 copies (vectorized kernel; was 291,771)
     rllab/DoubleInvertedPendulum-v0: 30469  # 5 copies
     rllab/Swimmer-v0: 7763  # 5 copies
@@ -51,17 +51,17 @@ env_steps_per_second:
     rllab/Humanoid-v0: 4033  # 5 copies
     rllab/CartPoleBalancing-LS-v0: 860653  # 25 copies
     rllab/CartPoleSwingUp-LS-v0: 1136164  # 25 copies
-    rllab/MountainCar-LS-v0: 232733  # 25 copies
+    rllab/MountainCar-LS-v0: 242068  # 25 copies
     rllab/AcrobotSwingUp-LS-v0: 1121029  # 25 copies (vectorized kernel; was 822,190)
     rllab/DoubleInvertedPendulum-LS-v0: 44148  # 25 copies
     rllab/CartPoleBalancing-NO-v0: 416101  # 25 copies
     rllab/CartPoleSwingUp-NO-v0: 617785  # 25 copies
-    rllab/MountainCar-NO-v0: 228013  # 25 copies
+    rllab/MountainCar-NO-v0: 231126  # 25 copies
     rllab/AcrobotSwingUp-NO-v0: 697361  # 25 copies (vectorized kernel; was 498,196)
     rllab/DoubleInvertedPendulum-NO-v0: 38533  # 25 copies
     rllab/CartPoleBalancing-SI-v0: 858553  # 25 copies
     rllab/CartPoleSwingUp-SI-v0: 1117666  # 25 copies
-    rllab/MountainCar-SI-v0: 242099  # 25 copies
+    rllab/MountainCar-SI-v0: 238228  # 25 copies
     rllab/AcrobotSwingUp-SI-v0: 991593  # 25 copies (vectorized kernel; was 741,809)
     rllab/DoubleInvertedPendulum-SI-v0: 42368  # 25 copies
     rllab/SwimmerGather-v0: 6837  # 5 copies
@@ -71,7 +71,7 @@ env_steps_per_second:
   paper:
     rllab/CartPoleBalancing-v0: 2639760  # 100 copies
     rllab/CartPoleSwingUp-v0: 2701339  # 100 copies
-    rllab/MountainCar-v0: 321943  # 100 copies (native contact kernel, exact culls; was 277,098 before them in the same run, 44,123 on Box2D)
+    rllab/MountainCar-v0: 328318  # 100 copies (native contact kernel, exact culls; was 256,828 before them in the same run, 44,123 on Box2D)
     rllab/AcrobotSwingUp-v0: 2648755  # 100 copies (vectorized kernel; was 1,343,738)
     rllab/DoubleInvertedPendulum-v0: 45480  # 100 copies
     rllab/Swimmer-v0: 8183  # 100 copies
@@ -83,17 +83,17 @@ env_steps_per_second:
     rllab/Humanoid-v0: 4377  # 100 copies
     rllab/CartPoleBalancing-LS-v0: 5954902  # 500 copies
     rllab/CartPoleSwingUp-LS-v0: 5349674  # 500 copies
-    rllab/MountainCar-LS-v0: 279731  # 500 copies
+    rllab/MountainCar-LS-v0: 312612  # 500 copies
     rllab/AcrobotSwingUp-LS-v0: 3788282  # 500 copies (vectorized kernel; was 1,456,718)
     rllab/DoubleInvertedPendulum-LS-v0: 42319  # 500 copies
     rllab/CartPoleBalancing-NO-v0: 1622825  # 500 copies
     rllab/CartPoleSwingUp-NO-v0: 2881373  # 500 copies
-    rllab/MountainCar-NO-v0: 306790  # 500 copies
+    rllab/MountainCar-NO-v0: 314269  # 500 copies
     rllab/AcrobotSwingUp-NO-v0: 2581051  # 500 copies (vectorized kernel; was 1,364,537)
     rllab/DoubleInvertedPendulum-NO-v0: 39619  # 500 copies
     rllab/CartPoleBalancing-SI-v0: 6043916  # 500 copies
     rllab/CartPoleSwingUp-SI-v0: 4958367  # 500 copies
-    rllab/MountainCar-SI-v0: 297000  # 500 copies
+    rllab/MountainCar-SI-v0: 299310  # 500 copies
     rllab/AcrobotSwingUp-SI-v0: 2672073  # 500 copies (vectorized kernel; was 1,398,130)
     rllab/DoubleInvertedPendulum-SI-v0: 44991  # 500 copies
     rllab/SwimmerGather-v0: 7898  # 100 copies

@@ -35,15 +35,16 @@ contacts of an episode may start warm; rllab's SI variant rebuilds the world as 
 
 Backends: ``"numpy"`` runs the plain-Python reference of :mod:`~policylab.envs.rllab._contact`
 copy by copy (~1.2 ms per copy-step, ~0.8k steps/s); ``"numba"`` (default where numba is
-installed) runs the same source compiled, with the same floats (~3 µs per copy-step, ~0.32M
-steps/s from 100 copies on one core, 1.15-1.2x the kernel before its exact culls in the same
-run; the Box2D-backed version stepped ~40k). Of a copy-step's ~3 µs in the kernel, the 8
-velocity sweeps over the ~3 touching contacts take ~1 µs (a serial chain of sequential
-impulses), continuous collision ~0.8 µs (bounding the time of impact against the ~24 edges
-within reach of the car's path; a full TOI query for ~0.7 of them), the collider ~0.6 µs
-(the face test for ~40 pointless contacts, the full collider for ~5), the rest the position
-passes, broad phase and bookkeeping. ``tests/unit/test_rllab_mountain_car.py`` holds both
-backends to a recorded trajectory bit for bit, so such speed-ups change no float.
+installed) runs the same source compiled, with the same floats (~2.8 µs per copy-step in the
+kernel, ~0.33M steps/s from 100 copies on one core, 1.2-1.3x the kernel before its exact culls
+in the same run; the Box2D-backed version stepped ~40k). Of those ~2.8 µs (1,024 copies, random
+actions), continuous collision takes ~0.8 µs (bounding the time of impact against the ~24
+edges within reach of the car's path, a full TOI query for ~0.7 of them), the 8 velocity
+sweeps over the ~3 touching contacts ~0.6 µs (a serial chain of sequential impulses), the face
+test for the ~40 pointless contacts ~0.15 µs, the rest the full collider for ~5 contacts, the
+solver's set-up, the position passes, broad phase and bookkeeping.
+``tests/unit/test_rllab_mountain_car.py`` holds both backends to a recorded trajectory bit for
+bit, so such speed-ups change no float.
 The ``Box2D`` package is needed only by the tests that cross-check against it.
 """
 
