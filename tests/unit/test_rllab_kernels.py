@@ -172,7 +172,7 @@ def test_backend_choice_and_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     assert no_kernel(num_envs=1).backend == "numpy"
     monkeypatch.setattr(base, "numba_kernels", lambda: None)  # as without numba
     assert cls(num_envs=2).backend == "numpy"
-    with pytest.raises(EnvError, match=r"pip install policylab\[fast\]"):
+    with pytest.raises(EnvError, match=r"pip install numba"):
         cls(num_envs=2, backend="numba")
 
 
