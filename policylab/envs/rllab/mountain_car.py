@@ -88,7 +88,7 @@ _CONTACT = {
 @functools.cache
 def _warn_slow_once() -> None:
     _log.warning("MountainCar steps its plain-Python contact code (~1k steps/s); "
-                 "pip install policylab[fast] for the numba kernel (~300x faster)")
+                 "install numba (a policylab dependency) for its compiled kernel (~300x faster)")
 
 
 class MountainCarVectorEnv(RllabVectorEnv):
