@@ -21,7 +21,8 @@ interpolated gradient with ν ∈ [0, 1] mixes in the deterministic gradient:
 
     ∇J_ν = (1 − ν) [Q-Prop's two terms above] + ν E_{ρπ}[∇_a Q_w(s, μ_θ(s)) ∇_θ μ_θ(s)]
 
-(ν = 0: Q-Prop, and with η = 0 exactly TRPO; ν = 1: a deterministic-gradient step). The
+(ν = 0: Q-Prop, and with η = 0 exactly TRPO; ν = 1: a deterministic-gradient step;
+``nu_anneal``: ν_t = ν (1 − t / total_timesteps), Q-Prop's unbiased estimator by the end). The
 surrogate whose gradient this is,
 
     L(θ) = (1 − ν) E[π_θ/π_old · (Â − ηĀ)] + E[((1 − ν) η + ν) Q_w(s, μ_θ(s))],
@@ -96,6 +97,9 @@ class Config(trpo.Config):
     """η when eta='fixed' (0 turns the control variate off: TRPO)."""
     nu: float = 0.0
     """IPG interpolation ν ∈ [0, 1]: 0 Q-Prop, 1 the deterministic policy gradient."""
+    nu_anneal: bool = False
+    """Anneal ν linearly to 0 over the run (ν_t = ν · (1 − t / total_timesteps)): the ν term
+    early, where it is worth the most, Q-Prop's unbiased estimator late."""
     ipg_states: str = "on_policy"
     """States of the ν-weighted deterministic term E_s[Q_w(s, μ_θ(s))]: 'on_policy' (the
     batch's states, s ~ ρ^π) or 'replay' (``ipg_batch_size`` states drawn uniformly from the
@@ -307,8 +311,14 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         off_obs = None
         if ready and cfg.ipg_states == "replay" and cfg.nu > 0:
             off_obs = replay.sample(cfg.ipg_batch_size or N * T, run.np_rng).obs
-        stats = policy_step(cfg, policy, critic if ready else None, b.obs, b.act, b.adv,
+        step_cfg = cfg
+        if cfg.nu_anneal:
+            step_cfg = dataclasses.replace(
+                cfg, nu=cfg.nu * max(0.0, 1.0 - run.timesteps / cfg.total_timesteps))
+        stats = policy_step(step_cfg, policy, critic if ready else None, b.obs, b.act, b.adv,
                             off_obs)
+        if cfg.nu_anneal:
+            stats["nu"] = step_cfg.nu
         stats["v_loss"] = trpo.fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
                                           cfg.num_minibatches)
         stats["explained_variance"] = explained_variance(b.value, b.v_target)

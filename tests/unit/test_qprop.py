@@ -294,3 +294,16 @@ def test_bound_mean_step_is_trpos_step_with_the_autograd_fvp():
 def test_bound_mean_options_validated(bad):
     with pytest.raises(ConfigError, match="bound_mean"):
         build_config(qprop.Config, bad)
+
+
+def test_nu_anneal_is_linear_to_zero(tmp_path):
+    """ν_t = ν (1 − t / total_timesteps) at each iteration's step, t the steps collected so
+    far (the last iteration's step has ν = 0), logged as ``nu``."""
+    total = 600
+    pl.train("qprop", "Pendulum-v1", total_timesteps=total, seed=0, run_dir=tmp_path / "r",
+             **{**IPG_SMALL, "nu": 0.5, "nu_anneal": True})
+    rows = list(csv.DictReader(open(tmp_path / "r" / "progress.csv")))
+    assert len(rows) == 6
+    for r in rows:
+        assert float(r["nu"]) == pytest.approx(0.5 * (1.0 - int(r["timesteps"]) / total), abs=1e-6)
+    assert float(rows[-1]["nu"]) == 0.0
