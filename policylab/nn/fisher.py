@@ -43,6 +43,10 @@ def closed_form_fvp(policy: object, obs: Tensor, params: Sequence[Tensor],
 
     Shapes: v ``(P,)`` → ``(P,)``.
     """
+    from policylab.nn.actor_critic import ActorCritic
+
+    if not isinstance(policy, ActorCritic) or type(policy).dist is not ActorCritic.dist:
+        return None  # a subclass that reshapes the distribution (e.g. a tanh-bounded mean)
     net = getattr(policy, "_actor_net", None)
     head = getattr(policy, "pi", None)
     if net is None or head is None or not isinstance(obs, Tensor) or not fastmlp.supports(net):

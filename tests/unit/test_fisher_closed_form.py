@@ -52,6 +52,12 @@ def test_unsupported_policies_fall_back_or_say_why() -> None:
     params = pol.actor_parameters()
     assert closed_form_fvp(pol, obs, params[:-1], 0.1) is None  # another parameter layout
     assert choose_fvp("autograd", pol, obs, params, 0.1) is None
+    # a subclass that reshapes the distribution (PCL's tanh-bounded mean): not the plain MLP's
+    from policylab.algos.pcl import BoundedActorCritic
+
+    bounded = BoundedActorCritic(OBS, SPACES["box"], hidden=(16, 8), activation="tanh").double()
+    assert closed_form_fvp(bounded, obs, bounded.actor_parameters(), 0.1) is None
+    assert closed_form_fvp(pol, obs, params, 0.1) is not None
     pol.pi.log_std = None  # no state-independent log σ: not the closed form's Gaussian
     assert closed_form_fvp(pol, obs, params, 0.1) is None
     with pytest.raises(ConfigError, match="fvp='closed_form' needs a feed-forward MLP"):

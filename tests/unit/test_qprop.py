@@ -273,7 +273,7 @@ def test_bound_mean_keeps_the_mean_in_the_box():
 
 def test_bound_mean_step_is_trpos_step_with_the_autograd_fvp():
     """With bound_mean (ν = 0, η = 0: TRPO's surrogate) the step equals trpo.policy_step with
-    the autograd FVP through tanh; the closed form (plain MLP mean) would give another step."""
+    the autograd FVP through tanh; the closed form (a plain MLP mean's) refuses this policy."""
     policy, obs, act, adv = _bounded_batch(2)
     with torch.no_grad():  # means near the bound, where tanh' is far from 1
         policy.pi.mean.bias.fill_(1.0)
@@ -281,12 +281,12 @@ def test_bound_mean_step_is_trpos_step_with_the_autograd_fvp():
     cfg = qprop.Config(eta="fixed", eta_value=0.0, nu=0.0, bound_mean=True)  # fvp 'auto'
     qprop.policy_step(cfg, policy, EnsembleQ(3, 2, (8,), 1), obs, act, adv)
     trpo.policy_step(trpo.Config(fvp="autograd"), twin, obs, act, normalize(adv))
-    trpo.policy_step(trpo.Config(fvp="closed_form"), plain, obs, act, normalize(adv))
     for p, q in zip(policy.actor_parameters(), twin.actor_parameters()):
         assert torch.equal(p, q)
     moved = (policy.pi.mean.weight - _bounded_batch(2)[0].pi.mean.weight).detach().abs().max()
     assert float(moved) > 1e-3
-    assert float((policy.pi.mean.weight - plain.pi.mean.weight).detach().abs().max()) > 0.1 * moved
+    with pytest.raises(ConfigError, match="fvp='closed_form' needs"):
+        trpo.policy_step(trpo.Config(fvp="closed_form"), plain, obs, act, normalize(adv))
 
 
 @pytest.mark.parametrize("bad", [{"bound_mean": True, "fvp": "closed_form"},
