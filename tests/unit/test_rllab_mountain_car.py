@@ -19,6 +19,9 @@ run), ``TRAJECTORY_TOL_P90`` (~10x the 90th percentile).
 
 from __future__ import annotations
 
+import platform
+import sys
+
 import numpy as np
 import pytest
 
@@ -275,6 +278,11 @@ def _golden_digest(backend: str) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.skipif(
+    not (sys.platform == "linux" and platform.machine() == "x86_64"),
+    reason="the digest was recorded with glibc's libm on x86-64; other libms may round sin/cos "
+    "differently (the backends' agreement is tested on every platform)",
+)
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 def test_the_kernel_reproduces_the_recorded_trajectory_bit_for_bit(backend: str) -> None:
     if backend == "numba" and ct.compiled() is None:
