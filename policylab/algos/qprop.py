@@ -226,9 +226,8 @@ def policy_step(cfg: Config, policy: ActorCritic, critic: EnsembleQ | BoxQ | Non
         return qprop_surrogate(torch.exp(d.log_prob(act) - logp_old), raw, q_mu, eta, nu,
                                scale, q_off)
 
-    # the closed-form FVP would skip the tanh of a bounded mean: the autograd product
-    step_cfg = dataclasses.replace(cfg, fvp="autograd") if cfg.bound_mean else cfg
-    stats = trpo.policy_step(step_cfg, policy, obs, act, adv, objective=objective)
+    # (fvp="auto" takes the autograd product for a bounded mean: nn.fisher refuses it)
+    stats = trpo.policy_step(cfg, policy, obs, act, adv, objective=objective)
     return {**stats, "eta_mean": float(eta.mean()), "cv_corr": _corr(adv, cv)}
 
 
