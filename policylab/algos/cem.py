@@ -2,7 +2,8 @@
 
 A diagonal Gaussian over the parameters θ of a deterministic policy. Each iteration draws
 ``popsize`` candidates, plays ``episodes_per_member`` episodes with each (all candidates in one
-batched rollout), keeps the ``elite_frac`` best by mean return and refits the Gaussian to them:
+batched rollout), keeps the ``elite_frac`` best by mean return (``fitness='discounted'``: by
+Σ γ^t r_t from t = 0, as rllab's first public commit ranks them) and refits the Gaussian to them:
 
     θ_i ~ N(μ, diag(s_t²)),   s_t² = σ² + σ_extra² · max(1 − t / t_decay, 0)
     μ ← mean(θ_elite),        σ ← std(θ_elite)
@@ -24,7 +25,8 @@ from policylab.blackbox.cem import CEM
 from policylab.blackbox.params import ParamView
 from policylab.blackbox.population import check_no_normalization, run_search
 from policylab.blackbox.recurrent_population import build_search_policy
-from policylab.config import BaseConfig, in_range, non_negative, positive
+from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.errors import ConfigError
 from policylab.nn.recurrent import check_recurrent_config
 from policylab.registry import register
 from policylab.run import Run
@@ -48,6 +50,11 @@ class Config(BaseConfig):
     """t_decay: iterations over which the extra variance decays to 0."""
     episodes_per_member: int = 1
     """Episodes each candidate plays; its fitness is their mean return."""
+    fitness: str = "undiscounted"
+    """What ranks the candidates: 'undiscounted' (Σ r_t of each episode) or 'discounted'
+    (Σ γ^t r_t from t = 0, as rllab's first public commit 450f0f7 ranks them)."""
+    gamma: float = 0.99
+    """Discount γ of fitness='discounted' (unused otherwise)."""
     max_episode_steps: int | None = None
     """Cut episodes after this many steps (None: the env's own time limit)."""
     hidden: tuple[int, ...] = (8,)
@@ -71,6 +78,11 @@ class Config(BaseConfig):
         in_range(self, "elite_frac", 0.0, 1.0, lo_open=True)
         if self.max_episode_steps is not None:
             positive(self, "max_episode_steps")
+        one_of(self, "fitness", ("undiscounted", "discounted"))
+        in_range(self, "gamma", 0.0, 1.0)
+        if self.fitness == "discounted" and self.num_workers != 0:
+            raise ConfigError("cem option fitness='discounted' is not available with Ray "
+                              "population workers; set num_workers=0 or fitness='undiscounted'.")
         check_no_normalization(self)
         check_recurrent_config(self)
 

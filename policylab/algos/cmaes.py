@@ -10,7 +10,8 @@ by the rank-one (path p_c) and rank-μ updates:
     C ← (1 − c_1 − c_μ) C + c_1 p_c p_cᵀ + c_μ Σ_i w_i y_{i:λ} y_{i:λ}ᵀ,   y = (θ − m_old)/σ
     σ ← σ · exp((c_σ/d_σ)(‖p_σ‖ / E‖N(0, I)‖ − 1))
 
-The policy the agent acts with is m. The optimizer is :class:`policylab.blackbox.CMAES`, which
+Candidates are ranked by their mean return, or (``fitness='discounted'``) by Σ γ^t r_t from
+t = 0 as in rllab's first public commit. The policy the agent acts with is m. The optimizer is :class:`policylab.blackbox.CMAES`, which
 wraps ``cma.CMAEvolutionStrategy`` (not a rewrite) and checkpoints it without pickle.
 rllab's default σ_0 = 1 (Duan et al. 2016); λ defaults to ``cma``'s 4 + ⌊3 ln dim⌋.
 """
@@ -27,7 +28,8 @@ from policylab.blackbox.cmaes import CMAES
 from policylab.blackbox.params import ParamView
 from policylab.blackbox.population import check_no_normalization, run_search
 from policylab.blackbox.recurrent_population import build_search_policy
-from policylab.config import BaseConfig, positive
+from policylab.config import BaseConfig, in_range, one_of, positive
+from policylab.errors import ConfigError
 from policylab.nn.recurrent import check_recurrent_config
 from policylab.registry import register
 from policylab.run import Run
@@ -47,6 +49,11 @@ class Config(BaseConfig):
     """Adapt only a diagonal covariance (sep-CMA-ES: linear cost for large policies)."""
     episodes_per_member: int = 1
     """Episodes each candidate plays; its fitness is their mean return."""
+    fitness: str = "undiscounted"
+    """What ranks the candidates: 'undiscounted' (Σ r_t of each episode) or 'discounted'
+    (Σ γ^t r_t from t = 0, as rllab's first public commit 450f0f7 ranks them)."""
+    gamma: float = 0.99
+    """Discount γ of fitness='discounted' (unused otherwise)."""
     max_episode_steps: int | None = None
     """Cut episodes after this many steps (None: the env's own time limit)."""
     hidden: tuple[int, ...] = (8,)
@@ -69,6 +76,11 @@ class Config(BaseConfig):
         for name in ("popsize", "max_episode_steps"):
             if getattr(self, name) is not None:
                 positive(self, name)
+        one_of(self, "fitness", ("undiscounted", "discounted"))
+        in_range(self, "gamma", 0.0, 1.0)
+        if self.fitness == "discounted" and self.num_workers != 0:
+            raise ConfigError("cmaes option fitness='discounted' is not available with Ray "
+                              "population workers; set num_workers=0 or fitness='undiscounted'.")
         check_no_normalization(self)
         check_recurrent_config(self)
 

@@ -246,6 +246,17 @@ class PopulationResult(NamedTuple):
     episode_returns: np.ndarray  # (P, k)
     episode_lengths: np.ndarray  # (P, k) int64
     steps: int  # Σ episode lengths: the env steps that count
+    discounted_returns: np.ndarray | None = None
+    """(P, k) Σ_t γ^t r_t of each episode from t = 0, when a discount γ was given (else None)."""
+
+    def fitness(self, kind: str = "undiscounted") -> np.ndarray:
+        """(P,) each member's mean return over its episodes: 'undiscounted' (Σ r_t) or
+        'discounted' (Σ γ^t r_t, rllab's CEM and CMA-ES at 450f0f7)."""
+        if kind == "undiscounted":
+            return self.returns
+        if self.discounted_returns is None:
+            raise ValueError("no discounted returns: evaluate with gamma=... to get them")
+        return self.discounted_returns.mean(axis=1)
 
 
 SUBSET_MIN_COPIES = 8
@@ -255,7 +266,8 @@ play) only from envs of at least this many copies; below it a split costs more t
 
 def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Tensor,
                         episodes_per_member: int = 1, seed: int | None = None,
-                        max_episode_steps: int | None = None) -> PopulationResult:
+                        max_episode_steps: int | None = None,
+                        gamma: float | None = None) -> PopulationResult:
     """Run one episode in every copy of ``venv`` (``P·k`` copies) with member ``i // k``'s θ.
 
     Args:
@@ -266,6 +278,7 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
         seed: passed to ``venv.reset`` (None continues the env's random streams).
         max_episode_steps: also end episodes after this many steps (None: only the env's own
             termination and time limit).
+        gamma: also sum each episode's discounted return Σ_t γ^t r_t (``discounted_returns``).
     """
     thetas = np.asarray(thetas) if not isinstance(thetas, Tensor) else thetas
     P, k = len(thetas), int(episodes_per_member)
@@ -280,6 +293,7 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
     active = np.ones(N, dtype=bool)  # (N,) still in its first episode
     ep_ret = np.zeros(N)  # (N,) float64
     ep_len = np.zeros(N, dtype=np.int64)  # (N,)
+    ep_disc = np.zeros(N) if gamma is not None else None  # (N,) Σ γ^t r_t
     env: VecEnv = venv
     rows = np.arange(N)  # the copies `env` steps
     pos: np.ndarray | None = None  # where the held members' copies sit in `rows` (None: all)
@@ -306,6 +320,8 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
         tr = env.step(act)
         live_c = active[rows]
         ep_ret[rows] += np.where(live_c, tr.rew, 0.0)
+        if ep_disc is not None:  # γ^t with t the step's index in its episode
+            ep_disc[rows] += np.where(live_c, tr.rew * np.power(gamma, ep_len[rows]), 0.0)
         ep_len[rows] += live_c
         done = tr.terminated | tr.truncated
         if max_episode_steps is not None:
@@ -313,12 +329,14 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
         active[rows] &= ~done
         obs = tr.obs
     ep_ret, ep_len = ep_ret.reshape(P, k), ep_len.reshape(P, k)
-    return PopulationResult(ep_ret.mean(axis=1), ep_ret, ep_len, int(ep_len.sum()))
+    return PopulationResult(ep_ret.mean(axis=1), ep_ret, ep_len, int(ep_len.sum()),
+                            None if ep_disc is None else ep_disc.reshape(P, k))
 
 
 def evaluate_members(env: Any, policy: nn.Module, thetas: np.ndarray,
                      episodes_per_member: int = 1, seed: int = 0,
-                     max_episode_steps: int | None = None) -> PopulationResult:
+                     max_episode_steps: int | None = None,
+                     gamma: float | None = None) -> PopulationResult:
     """The plain loop: member after member, each with its own ``k``-copy env seeded
     ``seed + m·k`` (so copy ``j`` of member ``m`` is seeded ``seed + m·k + j`` as in a
     ``P·k``-copy env seeded ``seed``) and one unbatched forward per step.
@@ -327,19 +345,21 @@ def evaluate_members(env: Any, policy: nn.Module, thetas: np.ndarray,
     """
     view = ParamView(policy)
     k = int(episodes_per_member)
-    rets, lens = [], []
+    rets, lens, discs = [], [], []
     venv = make_vec(env, num_envs=k, seed=seed)
     try:
         for m, theta in enumerate(np.asarray(thetas)):
             view.set(theta)
             obs = venv.reset(seed=seed + m * k)
             active = np.ones(k, dtype=bool)
-            r, n = np.zeros(k), np.zeros(k, dtype=np.int64)
+            r, n, d = np.zeros(k), np.zeros(k, dtype=np.int64), np.zeros(k)
             while active.any():
                 with torch.no_grad():
                     a = policy.act(torch.as_tensor(obs, dtype=torch.float32), True).numpy()
                 tr = venv.step(a)
                 r += np.where(active, tr.rew, 0.0)
+                if gamma is not None:
+                    d += np.where(active, tr.rew * np.power(gamma, n), 0.0)
                 n += active
                 done = tr.terminated | tr.truncated
                 if max_episode_steps is not None:
@@ -348,10 +368,12 @@ def evaluate_members(env: Any, policy: nn.Module, thetas: np.ndarray,
                 obs = tr.obs
             rets.append(r)
             lens.append(n)
+            discs.append(d)
     finally:
         venv.close()
     R, L = np.stack(rets), np.stack(lens)
-    return PopulationResult(R.mean(axis=1), R, L, int(L.sum()))
+    return PopulationResult(R.mean(axis=1), R, L, int(L.sum()),
+                            None if gamma is None else np.stack(discs))
 
 
 def make_population_env(env: Any, num_envs: int, seed: int) -> VecEnv:
@@ -388,9 +410,14 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
 
     With ``num_workers = w ≥ 1`` in the config, ``w`` Ray actors evaluate contiguous shares of
     the members (:class:`policylab.data.ray_sampler.RayPopulation`), with the same numbers.
+
+    The config's ``fitness`` (default 'undiscounted') picks what ``es.tell`` ranks: each
+    member's mean Σ r_t, or 'discounted', Σ γ^t r_t from t = 0 with the config's ``gamma``.
     """
     view = ParamView(policy)
     k = int(episodes_per_member)
+    kind = getattr(run.cfg, "fitness", "undiscounted")
+    gamma = float(run.cfg.gamma) if kind == "discounted" else None
     # run.env (1 copy) is not stepped; resetting it lets checkpoints carry its state, so a
     # resume restores it quietly instead of warning that episodes start afresh
     run.env.reset()
@@ -411,12 +438,14 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
             if pool is not None:
                 res = pool.evaluate(thetas, seed, max_episode_steps)
             else:
-                res = evaluate_population(venv, policy, thetas, k, seed, max_episode_steps)
+                res = evaluate_population(venv, policy, thetas, k, seed, max_episode_steps,
+                                          gamma)
             run.add_timesteps(res.steps)
             run.add_episodes(res.episode_returns.ravel(), res.episode_lengths.ravel())
-            es.tell(thetas, res.returns)
+            fitness = res.fitness(kind)
+            es.tell(thetas, fitness)
             view.set(es.mean)
-            run.log(**fitness_stats(res.returns), **(metrics() if metrics is not None else {}),
+            run.log(**fitness_stats(fitness), **(metrics() if metrics is not None else {}),
                     **(pool.log_metrics() if pool is not None else {}))
     finally:
         if pool is not None:

@@ -70,7 +70,7 @@ def test_unknown_preset_is_one_sentence_with_close_names():
 
 def test_optional_keys_are_skipped_and_others_are_errors():
     cem = presets.for_algorithm("duan2016-batch", "cem", registry.get("cem").config_cls)
-    assert "gamma" not in cem and cem["hidden"] == [100, 50, 25] and cem["popsize"] == 100
+    assert "gae_lambda" not in cem and cem["hidden"] == [100, 50, 25] and cem["popsize"] == 100
     with pytest.raises(ConfigError, match=r"preset 'duan2016-ddpg' sets '.*', which trpo has "
                                           r"no option for; train ddpg with it\."):
         presets.for_algorithm("duan2016-ddpg", "trpo", registry.get("trpo").config_cls)

@@ -101,8 +101,18 @@ algorithms:
     # feed-forward batch policy (the paper's REPS column there used rllab's recurrent one)
     presets: {partially-observable: duan2016-batch}
   trpo: {kind: batch}
-  cem: {kind: blackbox}
-  cmaes: {kind: blackbox}
+  cem:
+    kind: blackbox
+    options:
+      fitness:
+        value: discounted
+        source: "rllab 450f0f7 (first public commit) algos/cem.py: each sampled vector's fitness is its one path's discounted return from t = 0 (discount 0.99)"
+  cmaes:
+    kind: blackbox
+    options:
+      fitness:
+        value: discounted
+        source: "rllab 450f0f7 (first public commit) algos/cma_es.py: fitness -(discounted return from t = 0) of one path per candidate (discount 0.99)"
   ddpg:
     kind: ddpg
     iterations:
