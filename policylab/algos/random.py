@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -60,6 +61,15 @@ class RandomPolicy(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         return self.act(obs)
 
+    def act_block(self, steps: int, batch: int) -> np.ndarray:
+        """``steps`` consecutive :meth:`act` draws for ``batch`` observations in one call:
+        ``(steps, batch)`` ints or ``(steps, batch, act_dim)`` floats, the same numbers as
+        ``steps`` calls of :meth:`act` (torch's generator fills the larger tensor in the same
+        order; tests/unit/test_random_policy.py checks it)."""
+        if self.n:
+            return (torch.randint(self.n, (steps, batch)) + self.start).numpy()
+        return (torch.rand(steps, batch, self.act_dim) * 2.0 - 1.0).numpy()
+
 
 def build_policy(cfg: Config, observation_space, action_space) -> RandomPolicy:
     return RandomPolicy(action_space)
@@ -68,10 +78,12 @@ def build_policy(cfg: Config, observation_space, action_space) -> RandomPolicy:
 def train(cfg: Config, run: Run) -> RandomPolicy:
     policy = build_policy(cfg, run.observation_space, run.action_space)
     run.track(policy=policy)
-    obs = run.env.reset()
+    run.env.reset()
+    step = run.env.step
     while not run.done:
-        for _ in range(cfg.num_steps):
-            obs = run.env.step(policy.act(torch.as_tensor(obs)).numpy()).obs
+        # the iteration's actions drawn at once: the loop below is the env's steps alone
+        for act in policy.act_block(cfg.num_steps, run.num_envs):
+            step(act)
         run.log()
     return policy
 
