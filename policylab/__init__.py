@@ -9,6 +9,12 @@ from __future__ import annotations
 
 from typing import Any
 
+# Before anything loads torch's or NumPy's math libraries: pin their code paths so the same seed
+# gives the same numbers on any machine of our kind (policylab/numerics.py).
+from policylab import numerics as _numerics
+
+_numerics.configure()
+
 __version__ = "0.1.0"
 
 # Register the native and Duan et al. (2016) task ids (``policylab/…``, ``rllab/…``) with

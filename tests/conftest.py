@@ -4,6 +4,10 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: small solves, no pool
 
+# policylab first: it pins the math libraries' code paths before NumPy and torch load them, as
+# the `policylab` command does (policylab/numerics.py)
+import policylab  # noqa: E402, F401
+
 import matplotlib  # noqa: E402
 import torch  # noqa: E402
 

@@ -76,8 +76,9 @@ def adam_state_lists(opt: torch.optim.Adam, params: list[Tensor]
 
 
 class FlatState(NamedTuple):
-    """θ, Adam's m and v as three flat vectors whose slices *are* the parameters and the
-    optimizer's ``exp_avg`` / ``exp_avg_sq`` tensors, and Adam's step counters."""
+    """θ, Adam's m and v as three flat vectors whose 64-byte-aligned segments *are* the
+    parameters and the optimizer's ``exp_avg`` / ``exp_avg_sq`` tensors (zero padding between
+    segments), and Adam's step counters."""
 
     theta: Tensor
     m: Tensor
@@ -89,21 +90,47 @@ _FLAT_CACHE: weakref.WeakKeyDictionary[torch.optim.Optimizer, tuple] = (
     weakref.WeakKeyDictionary())
 
 
+ALIGN_BYTES = 64
+"""Every segment of a flat vector starts on a 64-byte boundary, as a freshly allocated tensor
+does: BLAS kernels may round differently for data at other offsets (MKL's small-matrix paths
+did), and a reloaded agent's parameters are fresh tensors, so trained and reloaded agents must
+see their parameters aligned alike to act alike."""
+
+
+def aligned_offsets(numels: list[int], element_size: int) -> tuple[list[int], int]:
+    """Start of each segment (in elements) with every start a multiple of ``ALIGN_BYTES``, and
+    the total length including the zero padding between segments."""
+    step = max(1, ALIGN_BYTES // element_size)
+    offsets, off = [], 0
+    for n in numels:
+        offsets.append(off)
+        off += -(-n // step) * step
+    return offsets, off
+
+
 def _is_flat(buf: Tensor | None, tensors: list[Tensor]) -> bool:
-    """True where every tensor is the next slice of ``buf``, in order."""
+    """True where every tensor is the next aligned segment of ``buf``, in order."""
     if buf is None:
         return False
-    ptr, size = buf.data_ptr(), buf.element_size()
-    for x in tensors:
-        if x.data_ptr() != ptr or not x.is_contiguous():
-            return False
-        ptr += x.numel() * size
-    return True
+    offsets, _ = aligned_offsets([x.numel() for x in tensors], buf.element_size())
+    base, size = buf.data_ptr(), buf.element_size()
+    return all(x.data_ptr() == base + o * size and x.is_contiguous()
+               for x, o in zip(tensors, offsets))
 
 
 def _flatten_into(tensors: list[Tensor]) -> Tensor:
-    """A new flat vector holding ``tensors``' values; returns it and leaves them untouched."""
-    return torch.cat([x.detach().reshape(-1) for x in tensors])
+    """A new 64-byte-aligned flat vector holding ``tensors``' values at :func:`aligned_offsets`
+    (zeros between them); leaves ``tensors`` untouched."""
+    first = tensors[0]
+    offsets, total = aligned_offsets([x.numel() for x in tensors], first.element_size())
+    pad = ALIGN_BYTES // first.element_size()
+    raw = torch.zeros(total + pad, dtype=first.dtype, device=first.device)
+    shift = (-raw.data_ptr() % ALIGN_BYTES) // first.element_size()
+    buf = raw[shift:shift + total]
+    with torch.no_grad():
+        for x, o in zip(tensors, offsets):
+            buf[o:o + x.numel()].copy_(x.detach().reshape(-1))
+    return buf
 
 
 def flat_adam_state(opt: torch.optim.Adam, params: list[Tensor]) -> FlatState:
@@ -133,14 +160,13 @@ def flat_adam_state(opt: torch.optim.Adam, params: list[Tensor]) -> FlatState:
     theta = _flatten_into(params)
     m = _flatten_into([st["exp_avg"] for st in states])
     v = _flatten_into([st["exp_avg_sq"] for st in states])
-    off = 0
+    offsets, _ = aligned_offsets([p.numel() for p in params], theta.element_size())
     with torch.no_grad():
-        for p, st in zip(params, states):
+        for p, st, off in zip(params, states, offsets):
             n = p.numel()
             p.data = theta[off:off + n].view_as(p)
             st["exp_avg"] = m[off:off + n].view_as(p)
             st["exp_avg_sq"] = v[off:off + n].view_as(p)
-            off += n
     flat = FlatState(theta, m, v, [st["step"] for st in states])
     _FLAT_CACHE[opt] = (list(params), flat)
     return flat
@@ -192,11 +218,14 @@ def make_train_step(module: nn.Module, loss_fn: LossFn, opt: torch.optim.Optimiz
     names = [n for n, p in module.named_parameters() if p.requires_grad]
     shapes = [p.shape for p in params]
     sizes = [p.numel() for p in params]
+    offsets = (aligned_offsets(sizes, params[0].element_size())[0] if params else [])
     beta1, beta2 = group["betas"]
     eps = group["eps"]
 
     def loss_of(theta: Tensor, *tensors: Tensor) -> tuple[Tensor, Tensor]:
-        views = [x.view(s) for x, s in zip(torch.split(theta, sizes), shapes)]
+        # the flat vector's aligned segments (zero padding between them gets zero gradient,
+        # so Adam leaves it at zero and the clipping norm is the parameters' own)
+        views = [theta[o:o + n].view(s) for o, n, s in zip(offsets, sizes, shapes)]
         with nn.utils.stateless._reparametrize_module(module, dict(zip(names, views))):
             return loss_fn(module, *tensors)
 

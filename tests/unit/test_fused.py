@@ -26,6 +26,8 @@ def loss_fn(net, x, y, idx):
 
 @pytest.mark.parametrize("max_norm", [None, 0.05])
 def test_functional_step_matches_eager_adam(max_norm):
+    # seeded: unseeded data once in ~6 runs put a coordinate with v ≈ 0 past rtol 1e-5
+    torch.manual_seed(0)
     x, y = torch.randn(32, 3), torch.randn(32, 2) * 10
     idx = torch.arange(0, 32, 2)
     a, opt_a = _setup()
@@ -114,7 +116,7 @@ def test_functional_step_keeps_parameters_in_flat_buffers():
     from safetensors.torch import load as st_load
 
     from policylab.checkpoint import encode_tensors
-    from policylab.optim.fused import flat_adam_state
+    from policylab.optim.fused import aligned_offsets, flat_adam_state
 
     x, y = torch.randn(32, 3), torch.randn(32, 2)
     a, opt_a = _setup()
@@ -122,14 +124,21 @@ def test_functional_step_keeps_parameters_in_flat_buffers():
     step(x, y, torch.arange(32))
     params = list(a.parameters())
     flat = flat_adam_state(opt_a, params)
-    off = 0
-    for p in params:
-        n = p.numel()
+    offsets, total = aligned_offsets([p.numel() for p in params], 4)
+    for p, off in zip(params, offsets):
         assert p.data_ptr() == flat.theta[off:].data_ptr()
         assert opt_a.state[p]["exp_avg"].data_ptr() == flat.m[off:].data_ptr()
         assert opt_a.state[p]["exp_avg_sq"].data_ptr() == flat.v[off:].data_ptr()
-        off += n
-    assert off == flat.theta.numel()
+        # every segment starts on a 64-byte boundary, as a freshly allocated tensor does
+        for t in (p, opt_a.state[p]["exp_avg"], opt_a.state[p]["exp_avg_sq"]):
+            assert t.data_ptr() % 64 == 0
+    assert total == flat.theta.numel() >= sum(p.numel() for p in params)
+    # the padding between segments is zero and stays zero under Adam
+    step(x, y, torch.arange(32))
+    mask = torch.ones(total, dtype=torch.bool)
+    for p, off in zip(params, offsets):
+        mask[off:off + p.numel()] = False
+    assert mask.any() and float(flat.theta[mask].abs().sum() + flat.m[mask].abs().sum()) == 0.0
     # an in-place write through the module shows in the flat vector, and saving works
     with torch.no_grad():
         params[0].fill_(0.25)
