@@ -225,7 +225,8 @@ def cmd_export(path: str, out: str, sweep: str | None) -> int:
     from policylab.bench.store import Store
     from policylab.io import atomic_write_text
 
-    cols = ["id", "sweep", "task", "algo", "seed", "status", "attempts", "metric", "final_eval",
+    cols = ["id", "sweep", "task", "algo", "seed", "status", "attempts", "metric",
+            "metric_pooled", "final_eval",
             "steps", "wall_time", "started", "ended", "host", "config_hash", "git_commit",
             "error", "versions", "config"]
     icols = ["run_id", "sweep", "task", "algo", "seed", "iteration", "timesteps", "return_sum",

@@ -5,7 +5,8 @@ Tables (schema version :data:`SCHEMA_VERSION`, documented in ``docs/bench.md``):
 - ``meta(key, value)``: ``format = policylab-bench`` and ``schema_version``;
 - ``sweeps(name, created, command)``: one row per named sweep;
 - ``runs``: one row per (sweep, task, algo, seed, config hash): the full config as JSON, status
-  ``pending`` / ``running`` / ``done`` / ``failed``, attempts, error text, the paper's metric, the
+  ``pending`` / ``running`` / ``done`` / ``failed``, attempts, error text, the paper's metric (as
+  recorded; readers recompute it and the pooled mean from ``iterations``), the
   final deterministic evaluation, steps, wall time, start / end (UNIX seconds), host, versions
   (JSON) and the git commit;
 - ``iterations(run_id, iteration, timesteps, return_sum, episodes, return_mean, wall_time)``.
@@ -30,7 +31,8 @@ from typing import Any
 
 from policylab.errors import PolicylabError
 
-__all__ = ["SCHEMA_VERSION", "STATUSES", "IterRecord", "RunRecord", "Store", "config_hash"]
+__all__ = ["SCHEMA_VERSION", "STATUSES", "IterRecord", "RunRecord", "Store", "config_hash",
+           "paper_metric", "pooled_metric"]
 
 SCHEMA_VERSION = 1
 FORMAT = "policylab-bench"
@@ -166,7 +168,8 @@ class RunRecord:
     attempts: int
     error: str | None
     metric: float | None
-    """Σ returns / Σ episodes over every trajectory of every iteration (Duan et al. 2016)."""
+    """Duan et al.'s metric: the mean over iterations of each iteration's average return
+    (:func:`paper_metric`), computed from the stored iterations."""
     final_eval: float | None
     """Mean return of the deterministic policy after training."""
     steps: int | None
@@ -177,13 +180,26 @@ class RunRecord:
     host: str | None
     versions: dict[str, str] = field(default_factory=dict)
     git_commit: str | None = None
+    metric_pooled: float | None = None
+    """Σ returns / Σ episodes over every trajectory of every iteration (:func:`pooled_metric`):
+    not the paper's metric, kept beside it because rllab's users reported this one."""
 
 
 def paper_metric(iterations: Iterable[IterRecord]) -> float:
-    """Duan et al.'s metric: Σ returns / Σ episodes over all iterations (NaN with no episode).
+    """Duan et al.'s metric, "average return over all training iterations": the mean over
+    iterations of each iteration's average return Σ returns / episodes (rllab logs it per
+    iteration as ``AverageReturn``; Table 1 averages that column). Iterations in which no
+    episode ended have no average and are left out; NaN when none has one.
 
-    Not the mean of the iteration means: an iteration that ends many short episodes weighs more.
+    Not :func:`pooled_metric`: pooling weighs the many short episodes of the first iterations.
     """
+    means = [float(it.return_sum) / int(it.episodes) for it in iterations if int(it.episodes) > 0]
+    return math.fsum(means) / len(means) if means else math.nan
+
+
+def pooled_metric(iterations: Iterable[IterRecord]) -> float:
+    """Σ returns / Σ episodes over all iterations (NaN with no episode): every trajectory
+    weighs the same, so an iteration that ends many short episodes weighs more."""
     total, n = 0.0, 0
     for it in iterations:
         total += float(it.return_sum)
@@ -324,7 +340,9 @@ class Store:
             params = (sweep,)
         cur = self._conn.execute(sql + " ORDER BY id", params)
         names = [d[0] for d in cur.description]
-        return [self._record(dict(zip(names, row))) for row in cur.fetchall()]
+        rows = [dict(zip(names, row)) for row in cur.fetchall()]
+        sums = self._iteration_sums(None if sweep is None else sweep)
+        return [self._record(r, sums.get(r["id"])) for r in rows]
 
     def run(self, run_id: int) -> RunRecord:
         """One run by id."""
@@ -332,14 +350,35 @@ class Store:
         row = cur.fetchone()
         if row is None:
             raise PolicylabError(f"the store {str(self.path)!r} has no run {run_id}.")
-        return self._record(dict(zip([d[0] for d in cur.description], row)))
+        sums = [(it.return_sum, it.episodes) for it in self.iterations(run_id)]
+        return self._record(dict(zip([d[0] for d in cur.description], row)), sums)
+
+    def _iteration_sums(self, sweep: str | None) -> dict[int, list[tuple[float, int]]]:
+        """run id → [(return_sum, episodes)] in iteration order, for the metrics."""
+        sql = "SELECT i.run_id, i.return_sum, i.episodes FROM iterations i"
+        params: tuple[Any, ...] = ()
+        if sweep is not None:
+            sql += " JOIN runs r ON r.id = i.run_id WHERE r.sweep = ?"
+            params = (sweep,)
+        out: dict[int, list[tuple[float, int]]] = {}
+        for rid, s, n in self._conn.execute(sql + " ORDER BY i.run_id, i.iteration", params):
+            out.setdefault(int(rid), []).append((float(s), int(n)))
+        return out
 
     @staticmethod
-    def _record(r: dict[str, Any]) -> RunRecord:
+    def _record(r: dict[str, Any], sums: list[tuple[float, int]] | None = None) -> RunRecord:
+        # Both metrics come from the stored iterations, so a store written when the `metric`
+        # column held the pooled mean reads the same as a new one; a done run stored without
+        # iterations keeps its column's value.
+        metric, pooled = r["metric"], None
+        if r["status"] == "done" and sums:
+            its = [IterRecord(0, 0, s, n, math.nan, math.nan) for s, n in sums]
+            metric = _none_if_nan(paper_metric(its))
+            pooled = _none_if_nan(pooled_metric(its))
         return RunRecord(
             id=r["id"], sweep=r["sweep"], task=r["task"], algo=r["algo"], seed=r["seed"],
             config=json.loads(r["config"]), config_hash=r["config_hash"], status=r["status"],
-            attempts=r["attempts"], error=r["error"], metric=r["metric"],
+            attempts=r["attempts"], error=r["error"], metric=metric, metric_pooled=pooled,
             final_eval=r["final_eval"], steps=r["steps"], wall_time=r["wall_time"],
             started=r["started"], ended=r["ended"], host=r["host"],
             versions=json.loads(r["versions"]) if r["versions"] else {},

@@ -197,7 +197,9 @@ def test_metric_is_sum_over_all_episodes_of_all_iterations(tmp_path):
     rid = store.add_run("s", plan_run.task, "random", 0, plan_run.config)
     store.record_result(rid, final_eval=out["final_eval"], steps=out["steps"],
                         wall_time=out["wall_time"], iterations=its)
-    assert store.run(rid).metric == pytest.approx(sum(sums) / sum(n), rel=1e-5)
+    means = [float(r["episode_return_mean"]) for r, k in zip(rows, n) if k]
+    assert store.run(rid).metric == pytest.approx(sum(means) / len(means), rel=1e-5)
+    assert store.run(rid).metric_pooled == pytest.approx(sum(sums) / sum(n), rel=1e-5)
     assert out["steps"] == plan_run.steps
     store.close()
 

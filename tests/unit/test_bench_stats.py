@@ -13,7 +13,7 @@ from scipy import stats as sps
 
 from policylab.bench import paper
 from policylab.bench import stats as st
-from policylab.bench.store import IterRecord, paper_metric
+from policylab.bench.store import IterRecord, paper_metric, pooled_metric
 
 # ----------------------------------------------------------------------------- paper.py
 
@@ -74,16 +74,18 @@ def test_table1_matches_the_reference_transcription() -> None:
 # ----------------------------------------------------------------------------- per cell
 
 
-def test_paper_metric_is_the_average_over_all_episodes() -> None:
+def test_paper_metric_is_the_average_over_iterations_of_their_average_returns() -> None:
     rng = np.random.default_rng(3)
     episodes = [rng.normal(100, 30, size=k) for k in (1, 4, 2, 7)]  # iterations
     its = [IterRecord(i, 1000 * (i + 1), float(e.sum()), len(e), float(e.mean()), 0.0)
            for i, e in enumerate(episodes)]
     metric = paper_metric(its)
-    brute = sum(float(r) for e in episodes for r in e) / sum(len(e) for e in episodes)
+    # rllab's AverageReturn per iteration, averaged over the iterations (Table 1's caption)
+    brute = np.mean([np.mean(e) for e in episodes])
     assert metric == pytest.approx(brute, rel=1e-12)
-    per_iteration_mean = np.mean([e.mean() for e in episodes])
-    assert abs(metric - per_iteration_mean) > 1e-3  # not the mean of iteration means
+    pooled = sum(float(r) for e in episodes for r in e) / sum(len(e) for e in episodes)
+    assert pooled_metric(its) == pytest.approx(pooled, rel=1e-12)
+    assert abs(metric - pooled) > 1e-3  # not the pooled mean
     assert math.isnan(paper_metric([IterRecord(0, 10, 0.0, 0, math.nan, 0.0)]))
 
 

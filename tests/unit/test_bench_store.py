@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from policylab.bench.store import IterRecord, Store, config_hash, paper_metric
+from policylab.bench.store import IterRecord, Store, config_hash, paper_metric, pooled_metric
 from policylab.errors import PolicylabError
 
 
@@ -35,7 +35,9 @@ def test_round_trip_and_idempotent_add(tmp_path):
         assert st.sweeps() == ["s1"]
         ra, rb = st.runs("s1")
         assert (ra.status, ra.attempts, ra.steps, ra.git_commit) == ("done", 1, 40, "abc")
-        assert ra.metric == pytest.approx(40.0 / 4)  # Σ returns / Σ episodes
+        # the mean of the iterations' averages (10 and 10); the pooled mean is beside it
+        assert ra.metric == pytest.approx((30.0 / 3 + 10.0 / 1) / 2)
+        assert ra.metric_pooled == pytest.approx(40.0 / 4)
         assert ra.config == {"hidden": [8, 8], "num_steps": 10}
         assert ra.versions == {"policylab": "0.1.0"}
         assert (rb.status, rb.error, rb.metric) == ("failed", "ValueError: boom", None)
@@ -60,13 +62,27 @@ def test_requeue_stale_running(tmp_path):
         assert st.run(ids[0]).attempts == 1
 
 
-def test_paper_metric_is_not_a_mean_of_means():
+def test_paper_metric_is_the_mean_of_the_iteration_means():
     # iteration 1 ends 4 episodes of return 10, iteration 2 one of 100, iteration 3 none
     its = _iters([(100, 40.0, 4), (200, 100.0, 1), (300, 0.0, 0)])
-    assert paper_metric(its) == pytest.approx(140.0 / 5)
-    means = [i.return_mean for i in its if i.episodes]
-    assert paper_metric(its) != pytest.approx(sum(means) / len(means))
-    assert math.isnan(paper_metric([]))
+    assert paper_metric(its) == pytest.approx((10.0 + 100.0) / 2)  # iteration 3 has no average
+    assert pooled_metric(its) == pytest.approx(140.0 / 5)
+    assert math.isnan(paper_metric([])) and math.isnan(pooled_metric([]))
+
+
+def test_a_store_written_with_the_pooled_metric_reads_the_paper_metric(tmp_path):
+    """Stores committed before the metric changed hold the pooled mean in `metric`; readers
+    recompute both from the iterations, so no run needs rerunning."""
+    path = tmp_path / "old.db"
+    with Store.create(path) as st:
+        rid = st.add_run("s", "T", "trpo", 0, {})
+        st.record_result(rid, metric=28.0, iterations=_iters([(100, 40.0, 4), (200, 100.0, 1)]))
+        lone = st.add_run("s", "T", "trpo", 1, {})
+        st.record_result(lone, metric=7.0)  # no iterations: the column's value stands
+    with Store.open(path) as st:
+        r = st.run(rid)
+        assert (r.metric, r.metric_pooled) == (pytest.approx(55.0), pytest.approx(28.0))
+        assert [x.metric for x in st.runs("s")] == [pytest.approx(55.0), 7.0]
 
 
 def test_foreign_missing_and_other_version_files(tmp_path):
