@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
+from policylab.envs import atari
 from policylab.envs.classic import NativeVectorEnv, native_class, register_native_envs
 from policylab.envs.spaces import check_supported
 from policylab.envs.vector import NativeBackend, SyncBackend, VecEnv
@@ -27,7 +28,9 @@ def make_vec(
 
     ``env`` is a Gymnasium id (ids with a native N-copy version -- CartPole-v1 / -v0, Pendulum-v1,
     MountainCar-v0, MountainCarContinuous-v0, Acrobot-v1, plain or ``policylab/``-prefixed, and
-    the ``rllab/`` tasks -- use it; any other id a synchronous vector env), a
+    the ``rllab/`` tasks -- use it; Atari ids such as ``ALE/Pong-v5`` ale-py's AtariVectorEnv
+    with the standard preprocessing, :mod:`policylab.envs.atari`; any other id a synchronous
+    vector env), a
     zero-argument callable returning a ``gymnasium.Env`` (synchronous, ``env_id`` None), or an
     existing VecEnv (returned as is). With ``rescale_actions`` Box actions live in [-1, 1].
     """
@@ -37,6 +40,8 @@ def make_vec(
         raise EnvError(f"num_envs must be a positive integer, got {num_envs!r}; pass e.g. 8")
     register_native_envs()
     if isinstance(env, str):
+        if atari.is_atari_id(env):  # ale-py's C++ AtariVectorEnv, its own preprocessing
+            return atari.make_atari_vec(env, num_envs, seed)
         native = _native_vector(env)
         if native is not None:
             cls, spec = native
@@ -65,11 +70,14 @@ def make_vec(
 def make_env(env: str | Callable[[], gym.Env] | gym.Env) -> gym.Env:
     """One plain ``gymnasium.Env`` (no vectorization, rescaling or one-hot encoding).
 
-    Accepts a Gymnasium id (``policylab/`` ids give Gymnasium's own single env), a zero-argument
+    Accepts a Gymnasium id (``policylab/`` ids give Gymnasium's own single env; Atari ids the
+    preprocessed game, :func:`policylab.envs.atari.make_atari_env`), a zero-argument
     factory, or an env instance (returned as is); the spaces must be supported.
     """
     register_native_envs()
     if isinstance(env, str):
+        if atari.is_atari_id(env):  # AtariPreprocessing + FrameStackObservation
+            return atari.make_atari_env(env)
         return _make_registered(env)
     if isinstance(env, gym.Env):
         return _checked(env)
