@@ -26,6 +26,7 @@ from torch import Tensor
 
 from policylab.algos.trpo import (
     batch_loop,
+    fisher_rows,
     frozen,
     mean_kl,
     surrogate,
@@ -78,6 +79,10 @@ class Config(BaseConfig):
     """Fisher-vector products: 'autograd' (double backprop through the mean KL, the
     reference), 'closed_form' (F = E[Jᵀ M J] for a feed-forward MLP policy: one forward-mode
     and one backward pass, policylab.nn.fisher) or 'auto' (the closed form where it applies)."""
+    fvp_subsample: float = 1.0
+    """Fraction of the batch, drawn anew each iteration without replacement, on which F is
+    estimated (TRPO's option; rllab's first public commit used 0.1); the gradient and the step
+    stay full-batch. A recurrent policy's sequences always use the whole batch."""
     baseline: str = "value"
     """V in the GAE advantages: 'value' (the critic below) or 'linear' (rllab's time-feature
     baseline, ridge-fitted on the returns of each batch)."""
@@ -109,6 +114,7 @@ class Config(BaseConfig):
         one_of(self, "baseline", ("value", "linear"))
         one_of(self, "fvp", FVP_MODES)
         non_negative(self, "cg_damping")
+        in_range(self, "fvp_subsample", 0.0, 1.0, lo_open=True)
         in_range(self, "gamma", 0.0, 1.0)
         in_range(self, "gae_lambda", 0.0, 1.0)
         one_of(self, "activation", ACTIVATIONS)
@@ -137,8 +143,11 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
         logp_old = old.log_prob(act)
     theta_old = flat_params(params)
     L_old = surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
-    fvp = choose_fvp(getattr(cfg, "fvp", "auto"), policy, obs, params, cfg.cg_damping)
-    ng = natural_gradient(L_old, lambda: mean_kl(old, policy.dist(obs)), params,
+    obs_f = fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0))  # F on a subsample, if asked
+    with torch.no_grad():
+        old_f = old if obs_f is obs else frozen(policy.dist(obs_f))
+    fvp = choose_fvp(getattr(cfg, "fvp", "auto"), policy, obs_f, params, cfg.cg_damping)
+    ng = natural_gradient(L_old, lambda: mean_kl(old_f, policy.dist(obs_f)), params,
                           cfg.cg_damping, cfg.cg_iters, fvp=fvp)
     # α = sqrt(2δ / gᵀF⁻¹g), with s ≈ F⁻¹g from CG
     alpha = natural_step_size(ng.g, ng.step_dir, cfg.max_kl)

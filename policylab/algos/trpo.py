@@ -79,6 +79,11 @@ class Config(BaseConfig):
     """Fisher-vector products: 'autograd' (double backprop through the mean KL, the
     reference), 'closed_form' (F = E[Jᵀ M J] for a feed-forward MLP policy: one forward-mode
     and one backward pass, policylab.nn.fisher) or 'auto' (the closed form where it applies)."""
+    fvp_subsample: float = 1.0
+    """Fraction of the batch, drawn anew each iteration without replacement, on which F is
+    estimated (every Fisher-vector product of CG and sᵀFs); the gradient, the surrogate and the
+    line search stay full-batch. rllab's first public commit used 0.1 (the paper's code); 1.0
+    from Sept. 2016. A recurrent policy's sequences always use the whole batch."""
     backtrack_ratio: float = 0.8
     """Shrink factor of the line search: candidates θ_old + ratioᵏ·β s."""
     max_backtracks: int = 15
@@ -116,6 +121,7 @@ class Config(BaseConfig):
         one_of(self, "baseline", ("value", "linear"))
         one_of(self, "fvp", FVP_MODES)
         non_negative(self, "cg_damping", "accept_ratio")
+        in_range(self, "fvp_subsample", 0.0, 1.0, lo_open=True)
         in_range(self, "gamma", 0.0, 1.0)
         in_range(self, "gae_lambda", 0.0, 1.0)
         in_range(self, "backtrack_ratio", 0.0, 1.0, lo_open=True, hi_open=True)
@@ -154,6 +160,18 @@ def frozen(dist: Distribution) -> Distribution:
     return copy.deepcopy(dist.detach())
 
 
+def fisher_rows(obs: Tensor, fraction: float) -> Tensor:
+    """The observations on which F is estimated: a uniform ``fraction`` of the rows of ``obs``
+    drawn without replacement from torch's generator (rllab's ``subsample_factor``), or ``obs``
+    itself for fraction 1 and for a recurrent policy's :class:`SequenceBatch`.
+    Shapes: obs ``(B, *obs_shape)`` → ``(⌊fraction·B⌋, *obs_shape)``."""
+    if fraction >= 1.0 or not isinstance(obs, Tensor):
+        return obs
+    n = obs.shape[0]
+    idx = torch.randperm(n)[:max(1, int(n * fraction))]
+    return obs[idx]
+
+
 def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
     """½ E[(V_φ(s) − V^targ)²].  Shapes: value, v_target ``(B,)``."""
     return 0.5 * (value - v_target).square().mean()
@@ -183,8 +201,12 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
             return surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
     theta_old = flat_params(params)
     L_old = objective(logp_old)
-    fvp = choose_fvp(getattr(cfg, "fvp", "auto"), policy, obs, params, cfg.cg_damping)
-    ng = natural_gradient(L_old, lambda: mean_kl(old, policy.dist(obs)), params,
+    # F (and so s and sᵀFs) from a subsample of the batch where cfg.fvp_subsample < 1
+    obs_f = fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0))
+    with torch.no_grad():
+        old_f = old if obs_f is obs else frozen(policy.dist(obs_f))
+    fvp = choose_fvp(getattr(cfg, "fvp", "auto"), policy, obs_f, params, cfg.cg_damping)
+    ng = natural_gradient(L_old, lambda: mean_kl(old_f, policy.dist(obs_f)), params,
                           cfg.cg_damping, cfg.cg_iters, fvp=fvp)
     # β = sqrt(2δ / sᵀFs): the quadratic model ½ (βs)ᵀF(βs) of the KL equals δ
     beta = float(np.sqrt(2.0 * cfg.max_kl / ng.sFs)) if ng.sFs > 0 else 0.0

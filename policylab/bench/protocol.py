@@ -1,7 +1,9 @@
 """Benchmark protocols as data: ``policylab/bench/protocols/<name>.yaml`` (or any YAML file).
 
 A protocol gives, per task category, the samples per iteration (``batch_size``), ``iterations``,
-``horizon`` and ``discount``, and per algorithm its kind and preset; every number is written
+``horizon`` and ``discount``, per algorithm its kind and preset, and per task the variant it runs
+(``tasks``: constructor options such as a cart-pole's ``reset_mode``, written into the run's env
+id as ``ID?key=value``, :mod:`policylab.envs.options`); every number is written
 ``{value: ..., source: "..."}``. ``extends`` starts from another protocol, ``scale`` multiplies
 every category's ``batch_size`` / ``iterations`` (``quick`` is ``paper`` scaled down).
 
@@ -27,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from policylab.envs.options import split_options, with_options
 from policylab.errors import ConfigError, EnvError
 
 __all__ = ["Protocol", "load_protocol", "protocol_names"]
@@ -143,6 +146,11 @@ class Protocol:
                 horizon=None if nums["horizon"] is None else int(nums["horizon"]),
                 discount=float(nums["discount"]), presets=dict(entry.get("presets") or {}),
                 skip=tuple(entry.get("skip") or ()))
+        # task variants: constructor options of a task (a cart-pole's reset, the acrobot's
+        # torque range), each {value, source}; written into the run's env id
+        self.tasks: dict[str, dict[str, Any]] = {
+            str(task): {k: _value(v, f"tasks.{task}.{k}") for k, v in (opts or {}).items()}
+            for task, opts in (data.get("tasks") or {}).items()}
         self.algorithms: dict[str, dict[str, Any]] = {}
         for algo, entry in (data.get("algorithms") or {}).items():
             entry = dict(entry or {})
@@ -192,7 +200,9 @@ class Protocol:
         entry = self.algo_entry(spec.name)
         kind = entry["kind"]
         its, bs = self.budget(category, spec.name, iterations=iterations, batch_size=batch_size)
-        limit = _env_limit(task_id)
+        base, given = split_options(task_id)
+        env_id = with_options(base, {**self.tasks.get(base, {}), **given})  # given ones win
+        limit = _env_limit(base)
         horizon = cat.horizon if cat.horizon is not None else limit
         preset = (entry.get("presets") or {}).get(category, entry.get("preset",
                                                                      cat.presets.get(kind)))
@@ -222,7 +232,7 @@ class Protocol:
         opts["total_timesteps"] = int(opts.get("total_timesteps", total))
         cfg = build_config(spec.config_cls, opts, algo=spec.name,
                            other_algos=registry.config_classes())
-        return {"protocol": self.name, "env": task_id, "category": category, "algo": spec.name,
+        return {"protocol": self.name, "env": env_id, "category": category, "algo": spec.name,
                 "kind": kind, "preset": preset, "horizon": horizon,
                 "env_time_limit": limit, "iterations": its, "batch_size": bs,
                 "eval_episodes": self.eval_episodes, "checkpoint_every": self.checkpoint_every,
@@ -242,4 +252,6 @@ def load_protocol(name_or_path: str) -> Protocol:
         if "scale" in parent and "scale" in child:
             raise ConfigError(f"protocol {name!r} and its parent both scale; scale once.")
         data = _merge(parent, child)  # the parent's own `extends`, if any, is followed next
+        if "tasks" in child:  # a child names its task variants whole (`tasks: {}`: none)
+            data["tasks"] = child["tasks"]
     return Protocol(name, data)

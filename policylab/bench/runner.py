@@ -111,6 +111,7 @@ _ACTION_KIND: dict[str, str] = {}
 
 def _action_kind(task_id: str) -> str:
     """'discrete' or 'box' for a Gymnasium id (rllab tasks are all Box)."""
+    task_id = task_id.partition("?")[0]  # a variant's options do not change its spaces
     if task_id.startswith("rllab/"):
         return "box"
     if task_id not in _ACTION_KIND:

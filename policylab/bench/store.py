@@ -18,6 +18,7 @@ resumed sweep) never leaves duplicate rows.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -96,7 +97,8 @@ CREATE TABLE iterations (
 
 
 
-def speed_options(algo: Any) -> frozenset[str]:
+@functools.cache
+def speed_options(algo: str) -> frozenset[str]:
     """The options of ``algo`` that choose how a run computes, not what it computes (a
     closed-form speed path beside its autograd reference, workers whose results equal the local
     evaluation's number for number): its Config's ``speed_options``. Unknown algorithms have
@@ -109,18 +111,48 @@ def speed_options(algo: Any) -> frozenset[str]:
         return frozenset()
 
 
+@functools.cache
+def option_defaults(algo: str) -> dict[str, Any]:
+    """Each Config field of ``algo`` with its default, as canonical JSON values (none for an
+    algorithm this version does not know)."""
+    import dataclasses
+
+    try:
+        from policylab import registry
+
+        cls = registry.get(str(algo)).config_cls
+    except Exception:
+        return {}
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = _plain(f.default)
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            out[f.name] = _plain(f.default_factory())  # type: ignore[misc]
+    return out
+
+
+_NO_DEFAULT = object()
+
+
 def config_hash(config: Mapping[str, Any]) -> str:
     """SHA-256 (16 hex digits) of the config's canonical JSON: stable across processes and runs.
 
-    The algorithm's :func:`speed_options` in ``config["options"]`` do not count: a run stored
-    before such an option existed, or with another of its values, is the same run, so resuming
-    a committed store does not start it again. Stores compare recomputed hashes (not the stored
-    column), so this rule applies to runs stored under an older one.
+    Two kinds of option in ``config["options"]`` do not count, so that resuming a committed
+    store does not start its runs again: the algorithm's :func:`speed_options` (a run stored
+    before such an option existed, or with another of its values, is the same run), and options
+    at their Config default (a run stored before an option was added, which by convention
+    defaults to the old behaviour, is the same run as one that spells the default out). Stores
+    compare recomputed hashes (not the stored column), so these rules apply to runs stored under
+    older ones.
     """
     plain = _plain(config)
-    skip = speed_options(plain.get("algo"))
-    if skip and isinstance(plain.get("options"), dict):
-        plain["options"] = {k: v for k, v in plain["options"].items() if k not in skip}
+    algo = plain.get("algo")
+    skip = speed_options(str(algo))
+    if isinstance(plain.get("options"), dict):
+        defaults = option_defaults(str(algo))
+        plain["options"] = {k: v for k, v in plain["options"].items()
+                            if k not in skip and defaults.get(k, _NO_DEFAULT) != v}
     text = json.dumps(plain, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -114,5 +114,16 @@ def suite(name: str) -> tuple[Task, ...]:
 
 
 def task_info(task_id: str) -> Task:
-    """The suite entry of ``task_id``, or a ``classic``-category entry for any other id."""
-    return _BY_ID.get(task_id) or Task(task_id, "", "classic", task_id, False)
+    """The suite entry of ``task_id``, or a ``classic``-category entry for any other id. A
+    variant ``ID?key=value`` (:mod:`policylab.envs.options`) is a row of its own in ID's
+    category and tuning group."""
+    from policylab.envs.options import split_options
+
+    base = split_options(task_id)[0]
+    info = _BY_ID.get(base)
+    if info is None:
+        return Task(task_id, "", "classic", task_id, False)
+    if base == task_id:
+        return info
+    return Task(task_id, f"{info.label} [{task_id.partition('?')[2]}]" if info.label else "",
+                info.category, info.group, False)

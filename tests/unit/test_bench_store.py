@@ -140,6 +140,22 @@ def test_speed_options_do_not_make_another_run(tmp_path):
         assert st.add_run("s", "T", "trpo", 0, new) == a
 
 
+def test_options_at_their_default_do_not_make_another_run():
+    """A run stored before an option was added (defaulting to the old behaviour) is the run a
+    newer plan that spells the default out asks for; any other value is another run."""
+    from policylab.algos.trpo import Config
+
+    old = {"algo": "trpo", "options": {"max_kl": 0.01}}
+    spelled = {"algo": "trpo", "options": {"max_kl": 0.01, "fvp_subsample": 1.0,
+                                           "cg_iters": Config().cg_iters}}
+    assert config_hash(spelled) == config_hash(old)
+    assert config_hash({"algo": "trpo", "options": {"max_kl": 0.01, "fvp_subsample": 0.1}}) \
+        != config_hash(old)
+    # an unknown algorithm keeps every option
+    assert config_hash({"algo": "nope", "options": {"a": 1}}) != \
+        config_hash({"algo": "nope", "options": {}})
+
+
 def test_tuning_choice_is_mean_minus_std_normalised_per_task():
     from policylab.bench.runner import choose_setting
 

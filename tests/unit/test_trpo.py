@@ -203,3 +203,43 @@ def test_frozen_old_policy_does_not_follow_in_place_updates() -> None:
         policy.pi.log_std.add_(1.0)  # what set_flat_params does to θ
         torch.testing.assert_close(old.log_std, torch.zeros_like(old.log_std))
         assert float(trpo.mean_kl(old, policy.dist(obs))) > 0.5
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "categorical"])
+def test_fisher_products_on_a_subsample_equal_a_hand_built_step(kind: str) -> None:
+    """fvp_subsample=0.1 (rllab's first public commit): F from ⌊0.1·B⌋ rows drawn without
+    replacement, g and the step full-batch — checked against natural_gradient on those rows."""
+    policy, obs, act, adv = _batch(kind, n=300)
+    params = policy.actor_parameters()
+    theta_old = flat_params(params)
+    cfg = tnpg.Config(max_kl=0.01, cg_damping=1e-5, fvp_subsample=0.1, fvp="autograd")
+    torch.manual_seed(123)
+    tnpg.policy_step(cfg, policy, obs, act, adv)
+    theta_step = flat_params(params)
+    # by hand: the same rows, the same generator state
+    set_flat_params(params, theta_old)
+    torch.manual_seed(123)
+    idx = torch.randperm(300)[:30]
+    with torch.no_grad():
+        old_all = trpo.frozen(policy.dist(obs))
+        old_sub = trpo.frozen(policy.dist(obs[idx]))
+    L = trpo.surrogate(policy.dist(obs).log_prob(act), old_all.log_prob(act), adv)
+    ng = natural_gradient(L, lambda: trpo.mean_kl(old_sub, policy.dist(obs[idx])), params,
+                          1e-5, cfg.cg_iters)
+    alpha = math.sqrt(2 * 0.01 / float(ng.g.dot(ng.step_dir)))
+    torch.testing.assert_close(theta_step, theta_old + alpha * ng.step_dir, rtol=1e-9, atol=1e-12)
+    # and it is not the full-batch step
+    set_flat_params(params, theta_old)
+    tnpg.policy_step(tnpg.Config(max_kl=0.01, cg_damping=1e-5, fvp="autograd"), policy, obs,
+                     act, adv)
+    assert not torch.allclose(flat_params(params), theta_step)
+
+
+def test_trpo_with_subsampled_fisher_still_bounds_the_full_batch_kl() -> None:
+    policy, obs, act, adv = _batch("gaussian", n=400)
+    theta_old = flat_params(policy.actor_parameters())
+    stats = trpo.policy_step(trpo.Config(max_kl=0.01, fvp_subsample=0.1), policy, obs, act, adv)
+    assert stats["accepted"] == 1.0
+    assert 0.0 < _kl(policy, theta_old, obs) <= 0.01  # the line search is full-batch
+    with pytest.raises(ConfigError, match="fvp_subsample"):
+        build_config(trpo.Config, {"fvp_subsample": 0.0})

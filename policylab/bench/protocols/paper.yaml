@@ -87,20 +87,50 @@ categories:
       value: 0.99
       source: "paper (experimental setup)"
     presets: {batch: duan2016-batch, blackbox: duan2016-batch, ddpg: duan2016-ddpg}
+tasks:
+  # The variant of each task the paper's numbers support, where it differs from rllab's released
+  # code (which stays the default of every id: `policylab bench --tasks "ID?key=value"` runs any
+  # other). Evidence: bench/differences.yaml and benchmarks/results/duan2016/README.md.
+  rllab/CartPoleBalancing-v0: &consistent_reset
+    reset_mode:
+      value: consistent
+      source: "the paper's Random row: a uniform random policy scores 75.0 with the consistent reset and 64.0 with rllab's released one, against the paper's 77.1 (benchmarks/random_scale.py, results/duan2016/random_scale.md; likewise LS 74.4 / 62.4 vs 77.1, NO 101.8 / 78.8 vs 101.4, SI 70.2 / 58.8 vs 76.3)"
+  rllab/CartPoleBalancing-LS-v0: *consistent_reset
+  rllab/CartPoleBalancing-NO-v0: *consistent_reset
+  rllab/CartPoleBalancing-SI-v0: *consistent_reset
+  rllab/AcrobotSwingUp-v0: &paper_torque
+    max_torque:
+      value: 3.0
+      source: "the paper's Random row: uniform random torques in +-3 N m give -1915.8 (horizon 500) and -393.5 (horizon 100) against the paper's -1904.5 and -393.2; rllab's released +-50 gives -1292.9 and -284.1, and its acrobot file keeps a commented-out +-3 torque control (benchmarks/random_scale.py, results/duan2016/random_scale.md)"
+  rllab/AcrobotSwingUp-LS-v0: *paper_torque
+  rllab/AcrobotSwingUp-NO-v0: *paper_torque
+  rllab/AcrobotSwingUp-SI-v0: *paper_torque
 algorithms:
   # kind: batch (num_envs x num_steps = batch_size), blackbox (a population; episodes cut at the
   # horizon) or ddpg (env steps, one gradient step per env step). preset: false = no preset;
   # presets: {category: name} replaces the category's preset for this algorithm.
   random: {kind: batch, preset: false}
   reinforce: {kind: batch}
-  tnpg: {kind: batch}
+  tnpg:
+    kind: batch
+    # TNPG's step is already the full natural step, taken unconditionally (as rllab 450f0f7:
+    # the one trial is always kept; later rllab rejects it when the loss does not improve)
+    options:
+      fvp_subsample:
+        value: 0.1
+        source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: the Fisher-vector products on 10% of the batch; 1.0 only from 8725118 (2016-09-29)"
   rwr: {kind: batch}
   reps:
     kind: batch
     # policylab's REPS has no recurrent policy: on the partially observable tasks it keeps the
     # feed-forward batch policy (the paper's REPS column there used rllab's recurrent one)
     presets: {partially-observable: duan2016-batch}
-  trpo: {kind: batch}
+  trpo:
+    kind: batch
+    options:
+      fvp_subsample:
+        value: 0.1
+        source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: all 11 Fisher-vector products of an iteration on one 10% draw of the batch; gradient, losses and line search full-batch; 1.0 only from 8725118 (2016-09-29)"
   cem:
     kind: blackbox
     options:
@@ -121,3 +151,7 @@ algorithms:
     batch_size:
       value: 1000
       source: "rllab algos/ddpg.py epoch_length=1000 env steps per epoch (one iteration here); 200 x 1000 = 200,000 env steps, n_updates_per_sample=1 gradient step each"
+    options:
+      actor_learning_rate:
+        value: 1.0e-3
+        source: "rllab 450f0f7 algos/ddpg.py policy_learning_rate=1e-3 (1e-4 only from rll/rllab#181, 2017-11; the duan2016-ddpg preset keeps the later 1e-4 for users)"

@@ -21,7 +21,18 @@ categories:
     iterations:
       value: 25
       source: "ours: 50,000 steps per run, a quick check"
+# The committed quick runs (benchmarks/results/duan2016/quick.db) ran rllab's released tasks;
+# keeping them keeps that store resuming. The paper protocol's variants: policylab bench --tasks.
+tasks: {}
 algorithms:
+  trpo:
+    kind: batch
+    options:
+      fvp_subsample: {value: 1.0, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+  tnpg:
+    kind: batch
+    options:
+      fvp_subsample: {value: 1.0, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   ddpg:
     kind: ddpg
     iterations:
@@ -34,6 +45,7 @@ algorithms:
       learning_starts:
         value: 1000
         source: "ours: 1,000 random steps before learning (paper: rllab's min_pool_size 10,000 does not fit a 10,000-step budget)"
+      actor_learning_rate: {value: 1.0e-4, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   cem:
     kind: blackbox
     options:
@@ -43,9 +55,11 @@ algorithms:
       elite_frac:
         value: 0.1
         source: "ours: 2 elites of 20 (paper: 5 % of 100)"
+      fitness: {value: undiscounted, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   cmaes:
     kind: blackbox
     options:
+      fitness: {value: undiscounted, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       hidden:
         value: [32]
         source: "ours: one hidden layer of 32 (about 200 parameters on Cart-Pole); full CMA-ES on the paper's 100-50-25 policy (about 6,700 parameters) costs minutes per covariance eigendecomposition (paper: 100-50-25)"
