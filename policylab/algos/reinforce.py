@@ -24,7 +24,7 @@ of ∇η (tests/unit/test_reinforce.py checks it against the exact tabular gradi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -41,14 +41,16 @@ from policylab.data import (
 )
 from policylab.data.baselines import RolloutLinearBaseline
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences
-from policylab.nn import ActorCritic
+from policylab.nn import ActorCritic, score
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
+from policylab.nn.score import GRAD_MODES
 from policylab.registry import register
 from policylab.run import Run
 
 
 @dataclass
 class Config(BaseConfig):
+    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient"})
     total_timesteps: int = 200_000
     """Environment steps to train for, summed over all environment copies."""
     learning_rate: float = 5e-3
@@ -91,9 +93,14 @@ class Config(BaseConfig):
     whole env columns (docs/internals.md, "Recurrent policies")."""
     rnn_hidden: int = 32
     """Units of the recurrent layer (policy='gru'/'lstm'; rllab: 32)."""
+    gradient: str = "auto"
+    """The policy gradient's computation: 'closed_form' (policylab.nn.score: the MLP's backward
+    written out, in NumPy), 'autograd', or 'auto' (the closed form where the policy is a plain
+    MLP). The same gradient up to float rounding; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
+        one_of(self, "gradient", GRAD_MODES)
         positive(self, "learning_rate", "num_envs", "num_steps", "vf_learning_rate", "vf_iters",
                  "vf_batch_size", "linear_reg")
         non_negative(self, "ent_coef")
@@ -138,21 +145,29 @@ def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
     recurrent = is_recurrent(policy)
     # what π reads: the observations, or (recurrent) all env columns as whole sequences
     x = buf.sequences() if recurrent else b.obs
-    dist = policy.dist(x)
-    logp = dist.log_prob(b.act)
-    entropy = dist.entropy().mean()
-    pg_loss = reinforce_loss(logp, adv)
-    loss = pg_loss - cfg.ent_coef * entropy
+    closed = not recurrent and score.choose(getattr(cfg, "gradient", "autograd"), policy)
     opt.zero_grad(set_to_none=True)
-    loss.backward()
+    if closed:  # the same gradient, the backward written out (policylab.nn.score)
+        # L = −(1/B) Σ log π(a_i|s_i) Â_i − β H̄: coefficients c_i = Â_i / B
+        res = score.weighted_logp_backward(policy, x, b.act, adv / adv.shape[0], cfg.ent_coef)
+        pg_loss_v, entropy_v = res.nll, res.entropy
+    else:
+        dist = policy.dist(x)
+        logp = dist.log_prob(b.act)
+        entropy = dist.entropy().mean()
+        pg_loss = reinforce_loss(logp, adv)
+        loss = pg_loss - cfg.ent_coef * entropy
+        loss.backward()
+        pg_loss_v, entropy_v = pg_loss.item(), entropy.item()
     if cfg.max_grad_norm is not None:
         torch.nn.utils.clip_grad_norm_(policy.actor_parameters(), cfg.max_grad_norm)
     opt.step()
     with torch.no_grad():
         # k3 estimator of KL[π_old ‖ π_new] over the batch, after the step
-        log_ratio = policy.dist(x).log_prob(b.act) - b.logp
+        new = score.numpy_dist(policy, x) if closed else policy.dist(x)
+        log_ratio = new.log_prob(b.act) - b.logp
         approx_kl = ((log_ratio.exp() - 1.0) - log_ratio).mean()
-    stats = {"pg_loss": pg_loss.item(), "entropy": entropy.item(), "approx_kl": approx_kl.item()}
+    stats = {"pg_loss": pg_loss_v, "entropy": entropy_v, "approx_kl": approx_kl.item()}
     if vf_opt is not None and recurrent:
         # groups of whole env columns (or of pieces of them) of about vf_batch_size steps
         n_mb = -(-b.obs.shape[0] // cfg.vf_batch_size)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import scipy.optimize
@@ -39,13 +39,15 @@ from policylab.algos.rwr import fit_policy
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, discounted_returns
 from policylab.data.baselines import EpisodeClock, time_features
-from policylab.nn import ActorCritic
+from policylab.nn import ActorCritic, score
+from policylab.nn.score import GRAD_MODES
 from policylab.registry import register
 from policylab.run import Run
 
 
 @dataclass
 class Config(BaseConfig):
+    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient"})
     total_timesteps: int = 200_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -78,9 +80,14 @@ class Config(BaseConfig):
     """Hidden activation."""
     log_std_init: float = 0.0
     """Initial log-std of the Gaussian policy (Box actions)."""
+    gradient: str = "auto"
+    """The policy fit's gradient: 'closed_form' (policylab.nn.score), 'autograd', or 'auto' (the
+    closed form where the policy is a plain MLP). The same gradient up to float rounding; not
+    part of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
+        one_of(self, "gradient", GRAD_MODES)
         positive(self, "num_envs", "num_steps", "epsilon", "eta_init", "dual_iters",
                  "fit_iters", "learning_rate", "batch_size")
         non_negative(self, "dual_l2")
@@ -210,12 +217,14 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         dual.eta = sol.eta
         weights = torch.as_tensor(sol.weights * len(sol.weights), dtype=torch.float32)
         act = buf.act.reshape(T * N, *buf.act.shape[2:])
+        fast = score.choose(cfg.gradient, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
-            old = copy.deepcopy(policy.dist(flat_obs).detach())
+            old = (score.numpy_dist(policy, flat_obs) if fast
+                   else copy.deepcopy(policy.dist(flat_obs).detach()))
         loss = fit_policy(cfg, policy, flat_obs, act, weights)
         with torch.no_grad():
-            new = policy.dist(flat_obs)
+            new = score.numpy_dist(policy, flat_obs) if fast else policy.dist(flat_obs)
             policy_kl = float(old.kl(new).mean())
             entropy = float(new.entropy().mean())
         ess = 1.0 / float(np.sum(sol.weights ** 2)) / len(sol.weights)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
@@ -40,14 +40,16 @@ from policylab.data.sequence import (
     collect_sequences,
     sequence_minibatches,
 )
-from policylab.nn import ActorCritic
+from policylab.nn import ActorCritic, score
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
+from policylab.nn.score import GRAD_MODES
 from policylab.registry import register
 from policylab.run import Run
 
 
 @dataclass
 class Config(BaseConfig):
+    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient"})
     total_timesteps: int = 200_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -93,9 +95,14 @@ class Config(BaseConfig):
     policies")."""
     rnn_hidden: int = 32
     """Units of the recurrent layer (policy='gru'/'lstm'; rllab: 32)."""
+    gradient: str = "auto"
+    """The fit's gradient: 'closed_form' (policylab.nn.score: the MLP's backward written out,
+    in NumPy), 'autograd', or 'auto' (the closed form where the policy is a plain MLP). The
+    same gradient up to float rounding; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
+        one_of(self, "gradient", GRAD_MODES)
         positive(self, "num_envs", "num_steps", "beta", "fit_iters", "learning_rate",
                  "batch_size", "linear_reg", "vf_learning_rate", "vf_iters", "vf_batch_size")
         in_range(self, "gamma", 0.0, 1.0)
@@ -142,12 +149,18 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
     most one column per minibatch).
     """
     params = policy.actor_parameters()
+    # the speed path: the same loss and gradient, the backward written out (policylab.nn.score)
+    closed = (not isinstance(obs, SequenceBatch)
+              and score.choose(getattr(cfg, "gradient", "autograd"), policy))
     if cfg.optimizer == "lbfgs":
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.fit_iters,
                                 line_search_fn="strong_wolfe")
+        coef = weights / weights.sum()  # −Σ u_t log π_t / Σ u_t = −Σ c_t log π_t
 
         def closure() -> Tensor:
             opt.zero_grad(set_to_none=True)
+            if closed:
+                return torch.tensor(score.weighted_logp_backward(policy, obs, act, coef).loss)
             loss = weighted_nll(policy.dist(obs).log_prob(act), weights)
             loss.backward()
             return loss
@@ -166,12 +179,17 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
                     opt.step()
                 continue
             for idx in minibatches(len(weights), cfg.batch_size):
-                loss = weighted_nll(policy.dist(obs[idx]).log_prob(act[idx]), weights[idx])
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                if closed:
+                    w = weights[idx]
+                    score.weighted_logp_backward(policy, obs[idx], act[idx], w / w.sum())
+                else:
+                    loss = weighted_nll(policy.dist(obs[idx]).log_prob(act[idx]), weights[idx])
+                    loss.backward()
                 opt.step()
     with torch.no_grad():
-        return float(weighted_nll(policy.dist(obs).log_prob(act), weights))
+        dist = score.numpy_dist(policy, obs) if closed else policy.dist(obs)
+        return float(weighted_nll(dist.log_prob(act), weights))
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
@@ -227,12 +245,13 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             buf.adv.copy_(weights.reshape(T, N))  # the weights travel with their sequences
             buf.v_target.copy_(G)
             x = buf.sequences()
+        fast = carried is None and score.choose(cfg.gradient, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
-            old = copy.deepcopy(policy.dist(x).detach())
+            old = score.numpy_dist(policy, x) if fast else copy.deepcopy(policy.dist(x).detach())
         loss = fit_policy(cfg, policy, x, act, weights)
         with torch.no_grad():
-            new = policy.dist(x)
+            new = score.numpy_dist(policy, x) if fast else policy.dist(x)
             kl = float(old.kl(new).mean())
             entropy = float(new.entropy().mean())
         extra = {}
