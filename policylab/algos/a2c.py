@@ -29,9 +29,17 @@ from policylab.config import BaseConfig, in_range, non_negative, one_of, positiv
 from policylab.data import RolloutBuffer, explained_variance, normalize
 from policylab.data.baselines import RolloutLinearBaseline, collect_gae
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences_gae
+from policylab.envs import atari
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
-from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
+from policylab.nn.cnn import CNNActorCritic, use_cnn
+from policylab.nn.recurrent import (
+    POLICY_KINDS,
+    RECURRENT_KINDS,
+    build_recurrent,
+    check_recurrent_config,
+    is_recurrent,
+)
 from policylab.registry import register
 from policylab.run import Run
 
@@ -82,11 +90,17 @@ class Config(BaseConfig):
     log_std_init: float = 0.0
     """Initial log-std of the Gaussian policy (Box actions)."""
     policy: str = "mlp"
-    """'mlp' (feed-forward, ``hidden``), or 'gru' / 'lstm': one recurrent layer fed [obs,
-    previous action], with its own recurrent critic; the carry crosses rollouts, gradients
-    stop at their boundary (docs/internals.md, "Recurrent policies")."""
+    """'mlp' (feed-forward, ``hidden``; for uint8 image observations the CNN of
+    :mod:`policylab.nn.cnn`, one torso for actor and critic), 'cnn' (that CNN for any (C, H, W)
+    Box), or 'gru' / 'lstm': one recurrent layer fed [obs, previous action], with its own
+    recurrent critic; the carry crosses rollouts, gradients stop at their boundary
+    (docs/internals.md, "Recurrent policies")."""
     rnn_hidden: int = 32
     """Units of the recurrent layer (policy='gru'/'lstm'; rllab: 32)."""
+    clip_reward: bool = True
+    """Atari ids only: the learner sees sign(r) (episode returns stay the game's score)."""
+    terminal_on_life_loss: bool = False
+    """Atari ids only: a lost life ends the learner's episode, the game goes on (docs/envs.md)."""
 
     def validate(self) -> None:
         super().validate()
@@ -98,8 +112,8 @@ class Config(BaseConfig):
         in_range(self, "gae_lambda", 0.0, 1.0)
         in_range(self, "rms_alpha", 0.0, 1.0, hi_open=True)
         one_of(self, "optimizer", ("rmsprop", "adam"))
-        check_recurrent_config(self)
-        if self.shared and self.policy != "mlp":
+        check_recurrent_config(self, (*POLICY_KINDS, "cnn"))
+        if self.shared and self.policy in RECURRENT_KINDS:
             raise ConfigError(
                 f"a2c option shared=True works with policy='mlp' only; a policy={self.policy!r} "
                 "actor and its critic are separate recurrent nets, so drop shared."
@@ -161,9 +175,12 @@ def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
-    if cfg.policy != "mlp":
+    if cfg.policy in RECURRENT_KINDS:
         return build_recurrent(cfg, observation_space, action_space,
                                critic=cfg.baseline == "value")
+    if use_cnn(cfg.policy, observation_space):  # images: one CNN torso, two heads
+        return CNNActorCritic(observation_space, action_space, critic=cfg.baseline == "value",
+                              log_std_init=cfg.log_std_init)
     return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
                        activation=cfg.activation, shared=cfg.shared,
                        log_std_init=cfg.log_std_init, critic=cfg.baseline == "value")
@@ -182,6 +199,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                                     run.action_space) if carried is None else
            SequenceBuffer.for_policy(cfg.num_steps, cfg.num_envs, run.observation_space,
                                      run.action_space, policy))
+    atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)
     obs = run.env.reset()
     while not run.done:
         if cfg.anneal_lr:

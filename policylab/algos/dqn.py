@@ -32,10 +32,14 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
+from policylab.data.frame_replay import FrameReplay
 from policylab.data.replay import ReplayBuffer
+from policylab.envs import atari
+from policylab.envs.atari import AtariVecEnv
 from policylab.envs.spaces import obs_dim
 from policylab.explore import epsilon_greedy, linear_epsilon
 from policylab.nn import fastmlp
+from policylab.nn.cnn import CNNQNetwork, use_cnn
 from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
 from policylab.optim.fused import make_train_step
 from policylab.registry import register
@@ -92,6 +96,20 @@ class Config(BaseConfig):
     """Hidden layer sizes of the Q-network."""
     activation: str = "relu"
     """Hidden activation."""
+    policy: str = "mlp"
+    """'mlp' (``hidden``; for uint8 image observations the CNN of :mod:`policylab.nn.cnn`: the
+    Nature CNN for Atari frames, MinAtar's for 10 × 10 grids), or 'cnn' to force that CNN."""
+    optimizer: str = "adam"
+    """'adam', or 'rmsprop': centred RMSProp with α = 0.95, ε = 0.01 (MinAtar's examples/dqn.py;
+    the DQN 3.0 code's setting, with PyTorch's ε outside the square root)."""
+    clip_reward: bool = True
+    """Atari ids only: the learner sees sign(r) (episode returns stay the game's score)."""
+    terminal_on_life_loss: bool = False
+    """Atari ids only: a lost life ends the learner's episode, the game goes on (docs/envs.md)."""
+    checkpoint_replay: bool = True
+    """Save the replay buffer with each checkpoint, so a resumed run continues with the same
+    memory (Atari: chunks in run_dir/replay, ~7 GB for 10⁶ transitions); False saves disk and
+    a resumed run starts with an empty buffer."""
     log_interval: int = 1_000
     """Env steps per logged iteration (checkpoints land on these boundaries)."""
     compile: bool = False
@@ -109,6 +127,13 @@ class Config(BaseConfig):
         in_range(self, "start_e", 0.0, 1.0)
         in_range(self, "end_e", 0.0, 1.0)
         one_of(self, "loss", ("huber", "mse"))
+        one_of(self, "policy", ("mlp", "cnn"))
+        one_of(self, "optimizer", ("adam", "rmsprop"))
+        if self.compile and self.optimizer != "adam":
+            from policylab.errors import ConfigError
+
+            raise ConfigError("dqn option compile=True works with optimizer='adam' only; drop "
+                              "compile or use Adam.")
 
 
 # ----------------------------------------------------------------------------- losses
@@ -227,6 +252,8 @@ def update(cfg: Config, q_net: QNetwork, target: QNetwork, step, replay: ReplayB
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> QNetwork:
+    if use_cnn(cfg.policy, observation_space):
+        return CNNQNetwork(observation_space, int(action_space.n), cfg.dueling)
     return QNetwork(obs_dim(observation_space), int(action_space.n), cfg.hidden, cfg.activation,
                     cfg.dueling)
 
@@ -241,17 +268,36 @@ def _train(cfg: Config, run: Run) -> QNetwork:
     target = build_policy(cfg, run.observation_space, run.action_space)
     target.load_state_dict(q_net.state_dict())
     target.requires_grad_(False)
-    opt = adam(q_net.parameters(), cfg.learning_rate)
+    if cfg.optimizer == "rmsprop":
+        opt = torch.optim.RMSprop(q_net.parameters(), lr=cfg.learning_rate, alpha=0.95,
+                                  eps=0.01, centered=True)
+    else:
+        opt = adam(q_net.parameters(), cfg.learning_rate)
     N, n_actions = run.num_envs, int(run.action_space.n)
-    replay = ReplayBuffer.for_spaces(cfg.buffer_size, N, run.observation_space, run.action_space,
-                                     n_step=cfg.n_step, gamma=cfg.gamma)
-    run.track(policy=q_net, target=target, optimizer=opt, replay=replay)
+    # Atari frame stacks: each frame stored once (policylab.data.frame_replay)
+    frames = isinstance(run.env.unwrapped, AtariVecEnv)
+    replay = (FrameReplay if frames else ReplayBuffer).for_spaces(
+        cfg.buffer_size, N, run.observation_space, run.action_space, n_step=cfg.n_step,
+        gamma=cfg.gamma)
+    if frames and run.run_dir is not None:
+        replay.checkpoint_dir = run.run_dir / "replay"
+    run.track(policy=q_net, target=target, optimizer=opt,
+              **({"replay": replay} if cfg.checkpoint_replay else {}))
+    atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)
     loss_fn = partial(dqn_loss, kind=cfg.loss)
-    if cfg.compile:
+    if cfg.optimizer == "rmsprop":
+        def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
+            loss, stats = loss_fn(q_net, o, a, y)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm)
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            return stats
+    elif cfg.compile:
         K = steps_per_call(cfg)
         step = make_train_step(q_net, partial(dqn_loss_at, kind=cfg.loss) if K > 1 else loss_fn,
                                opt, cfg.max_grad_norm, compile=True, steps_per_call=K)
-    elif not q_net.dueling and fastmlp.supports(q_net.q):
+    elif isinstance(q_net, QNetwork) and not q_net.dueling and fastmlp.supports(q_net.q):
         # the same gradient without autograd: ~2× faster steps on small networks
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
             q, tape = fastmlp.mlp_forward(q_net.q, o)

@@ -36,9 +36,17 @@ from policylab.data.sequence import (
     SequenceBuffer,
     collect_sequences_gae,
 )
+from policylab.envs import atari
 from policylab.nn import ActorCritic, fastmlp
+from policylab.nn.cnn import CNNActorCritic, use_cnn
 from policylab.nn.qnets import adam_step
-from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
+from policylab.nn.recurrent import (
+    POLICY_KINDS,
+    RECURRENT_KINDS,
+    build_recurrent,
+    check_recurrent_config,
+    is_recurrent,
+)
 from policylab.optim.fused import flat_adam_state, make_train_step
 from policylab.registry import register
 from policylab.run import Run
@@ -105,11 +113,17 @@ class Config(BaseConfig):
     log_std_init: float = 0.0
     """Initial log-std of the Gaussian policy (Box actions)."""
     policy: str = "mlp"
-    """'mlp' (feed-forward, ``hidden``), or 'gru' / 'lstm': one recurrent layer fed [obs,
-    previous action], with its own recurrent critic; minibatches of whole env columns
-    (docs/internals.md, "Recurrent policies")."""
+    """'mlp' (feed-forward, ``hidden``; for uint8 image observations the CNN of
+    :mod:`policylab.nn.cnn`, one torso for actor and critic), 'cnn' (that CNN for any (C, H, W)
+    Box), or 'gru' / 'lstm': one recurrent layer fed [obs, previous action], with its own
+    recurrent critic; minibatches of whole env columns (docs/internals.md, "Recurrent
+    policies")."""
     rnn_hidden: int = 32
     """Units of the recurrent layer (policy='gru'/'lstm'; rllab: 32)."""
+    clip_reward: bool = True
+    """Atari ids only: the learner sees sign(r) (episode returns stay the game's score)."""
+    terminal_on_life_loss: bool = False
+    """Atari ids only: a lost life ends the learner's episode, the game goes on (docs/envs.md)."""
     closed_form: bool = True
     """Eager steps with the hand-derived gradient of the loss (:func:`ppo_loss_grad`) instead
     of autograd, for plain-MLP actor and critic; the same numbers to float rounding. On the
@@ -128,8 +142,8 @@ class Config(BaseConfig):
         in_range(self, "gamma", 0.0, 1.0)
         in_range(self, "gae_lambda", 0.0, 1.0)
         one_of(self, "loss", ("clip", "kl"))
-        check_recurrent_config(self)
-        if self.compile and self.policy != "mlp":
+        check_recurrent_config(self, (*POLICY_KINDS, "cnn"))
+        if self.compile and self.policy in RECURRENT_KINDS:
             from policylab.errors import ConfigError
 
             raise ConfigError(
@@ -623,9 +637,12 @@ def update_recurrent(cfg: Config, step, buf: SequenceBuffer, clip_eps: float, be
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
-    if cfg.policy != "mlp":
+    if cfg.policy in RECURRENT_KINDS:
         return build_recurrent(cfg, observation_space, action_space,
                                critic=cfg.baseline == "value")
+    if use_cnn(cfg.policy, observation_space):  # images: one CNN torso, two heads
+        return CNNActorCritic(observation_space, action_space, critic=cfg.baseline == "value",
+                              log_std_init=cfg.log_std_init)
     return ActorCritic(observation_space, action_space, hidden=cfg.hidden,
                        activation=cfg.activation, log_std_init=cfg.log_std_init,
                        critic=cfg.baseline == "value")
@@ -654,6 +671,7 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     else:
         step = make_train_step(policy, loss_fn, opt, cfg.max_grad_norm, compile=cfg.compile,
                                steps_per_call=steps_per_call(cfg))
+    atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)
     run.extra.setdefault("kl_beta", cfg.kl_beta)
     buf = (SequenceBuffer.for_policy(cfg.num_steps, cfg.num_envs, run.observation_space,
                                      run.action_space, policy) if recurrent else

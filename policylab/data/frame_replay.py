@@ -24,7 +24,8 @@ action's (4: int32): frame, action, reward (float32), flags, validity. A million
 capacity C holds C − K·(episodes in it) transitions (Dopamine's circular buffer pads likewise).
 
 Checkpoints: with ``checkpoint_dir`` set, :meth:`state_dict` writes the buffer as ``.npz``
-chunks of ~64 MB (only those changed since the last save are written again), each to a temporary
+chunks of ~64 MB (only those changed since the last save are written, none for slots never
+written), each to a temporary
 file renamed into place, named by its SHA-256, and returns the small JSON-able index the run's
 atomic checkpoint stores; files no longer named by the last two indexes are deleted. So a crash
 at any point leaves the last committed checkpoint's chunks intact, and nothing is pickled.
@@ -91,8 +92,9 @@ class FrameReplay:
         self.checkpoint_dir: Path | None = None
         """Where :meth:`state_dict` writes its chunks (None: it returns the arrays)."""
         self._rows_per_chunk = max(1, CHUNK_BYTES // max(1, self.nbytes // S))
-        self._dirty = set(range(self.num_chunks))
-        self._saved: list[dict[str, str]] = []  # chunk index of the last state_dict
+        self._dirty: set[int] = set()  # chunks written since the last state_dict
+        # chunk index of the last state_dict; a chunk never written has no file (all zeros)
+        self._saved: list[dict[str, Any]] = [{"file": None, "sha256": None}] * self.num_chunks
         self._kept: set[str] = set()  # files of the last two indexes
 
     @staticmethod
@@ -145,6 +147,8 @@ class FrameReplay:
         """Store one vector step, arrays ``(N, ...)`` as :meth:`ReplayBuffer.add` takes them:
         ``next_obs`` is the true s_{t+1} (``Transition.final_obs``).
 
+        A copy whose ``obs`` does not continue its previous ``next_obs`` (an env restarted
+        without reporting an end) gets its last transition marked truncated and a new episode.
         Raises :class:`EnvError` when the observations are not frame stacks that shift by one
         frame per step (``next_obs[:, :-1] == obs[:, 1:]``), which this layout relies on.
         """
@@ -157,12 +161,16 @@ class FrameReplay:
                 "them in policylab.data.ReplayBuffer instead")
         cont = np.flatnonzero(~self.starting)
         if cont.size:
-            last = self.frames[(self.pos[cont] - 1) % self.slots, cont]
-            if not np.array_equal(last, obs[cont, -1]):
-                raise EnvError(
-                    "FrameReplay got an observation that does not continue the copy's previous "
-                    "next observation; add the steps of each copy in order, each with "
-                    "next_obs = Transition.final_obs and obs = the previous Transition.obs")
+            # s_t must be the stored window of the copy's previous s_{t+1}; where it is not (an
+            # env restarted without an end, as a resumed run's), that episode is cut there
+            # (marked truncated: it bootstraps from its stored final observation) and a new
+            # one starts
+            rows = (self.pos[cont, None] + np.arange(-K, 0)) % self.slots
+            stored = self.frames[rows, cont[:, None]]  # (n, K, H, W)
+            broken = ~(stored == obs[cont]).reshape(cont.size, -1).all(axis=1)
+            for i in cont[broken]:
+                self.flags[(self.pos[i] - 1) % self.slots, i] |= _TRUNC
+                self.starting[i] = True
         for i in np.flatnonzero(self.starting):
             for k in range(K):
                 self._write(int(i), obs[i, k])
@@ -267,9 +275,8 @@ class FrameReplay:
             return meta
         d = Path(self.checkpoint_dir)
         d.mkdir(parents=True, exist_ok=True)
-        index = list(self._saved) if len(self._saved) == self.num_chunks else [
-            {} for _ in range(self.num_chunks)]
-        for c in sorted(self._dirty) if self._saved else range(self.num_chunks):
+        index = list(self._saved)
+        for c in sorted(self._dirty):
             rows = slice(c * self._rows_per_chunk, (c + 1) * self._rows_per_chunk)
             buf = io.BytesIO()
             np.savez(buf, **{k: getattr(self, k)[rows] for k in self._ARRAYS})
@@ -286,7 +293,7 @@ class FrameReplay:
             index[c] = {"file": name, "sha256": sha}
         # keep the files of this index and of the previous one (the committed checkpoint's
         # until this one commits); anything else is a leftover
-        keep = {e["file"] for e in index} | {e["file"] for e in self._saved}
+        keep = {e["file"] for e in index + self._saved if e["file"] is not None}
         for f in d.iterdir():
             if f.name.startswith("chunk") and f.name not in keep:
                 f.unlink()
@@ -310,6 +317,11 @@ class FrameReplay:
             d = Path(self.checkpoint_dir) if self.checkpoint_dir is not None else None
             rpc = int(state["rows_per_chunk"])
             for c, entry in enumerate(state["chunks"]):
+                rows = slice(c * rpc, (c + 1) * rpc)
+                if entry["file"] is None:  # never written: zeros
+                    for k in self._ARRAYS:
+                        getattr(self, k)[rows] = 0
+                    continue
                 path = None if d is None else d / entry["file"]
                 if path is None or not path.is_file():
                     raise CheckpointError(
@@ -321,7 +333,6 @@ class FrameReplay:
                     raise CheckpointError(
                         f"the replay chunk {str(path)!r} was modified after it was written "
                         "(checksum mismatch); restore it or resume with checkpoint_replay=False")
-                rows = slice(c * rpc, (c + 1) * rpc)
                 with np.load(io.BytesIO(data), allow_pickle=False) as z:
                     for k in self._ARRAYS:
                         getattr(self, k)[rows] = z[k]

@@ -226,13 +226,14 @@ def state_size(kind: str, hidden: int) -> int:
     return hidden * (2 if kind == "lstm" else 1)
 
 
-def check_recurrent_config(cfg: Any) -> None:
-    """One sentence for a bad ``policy`` / ``rnn_hidden`` pair (called by the Configs)."""
+def check_recurrent_config(cfg: Any, kinds: tuple[str, ...] = POLICY_KINDS) -> None:
+    """One sentence for a bad ``policy`` / ``rnn_hidden`` pair (called by the Configs);
+    ``kinds`` the policies the algorithm takes (PPO and A2C add ``'cnn'``)."""
     algo = getattr(cfg, "algo_name", "this algorithm")
-    if cfg.policy not in POLICY_KINDS:
+    if cfg.policy not in kinds:
         raise ConfigError(
             f"{algo} option policy={cfg.policy!r} is invalid: policy must be one of "
-            + ", ".join(repr(k) for k in POLICY_KINDS) + ", e.g. policy='gru'."
+            + ", ".join(repr(k) for k in kinds) + ", e.g. policy='gru'."
         )
     h = cfg.rnn_hidden
     if isinstance(h, bool) or not isinstance(h, int) or h < 1:

@@ -167,3 +167,20 @@ def test_refuses_observations_that_are_not_shifting_stacks():
     nxt = np.ones((1, K, H, W), np.uint8)
     with pytest.raises(EnvError, match="shift by one frame"):
         buf.add(obs, np.zeros(1), np.zeros(1), nxt, np.zeros(1, bool))
+
+
+def test_a_restarted_copy_cuts_its_episode_as_truncated():
+    buf = FrameReplay(60, 1, (K, H, W), n_step=3, gamma=0.5)
+    stream = list(_episodes(1, 40, seed=4, p_end=0.0))
+    for s in stream[:10]:
+        buf.add(*s)
+    fresh = list(_episodes(1, 5, seed=99, p_end=0.0))  # another episode, no end reported
+    for s in fresh:
+        buf.add(*s)
+    b = buf.gather(np.flatnonzero(buf.valid.reshape(-1)))
+    ids = b.act.numpy()
+    last_old = int(np.flatnonzero(ids == stream[9][1][0])[0])
+    # the cut episode's last step bootstraps from its own final observation, one step deep
+    np.testing.assert_array_equal(b.next_obs[last_old].numpy(), stream[9][3][0])
+    assert b.terminated[last_old] == 0 and b.discount[last_old] == pytest.approx(0.5)
+    assert len(buf) == 15
