@@ -14,7 +14,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip show torch >/dev/null 2>&1 || $(PY) -m pip install "$(TORCH_PIN)"
-	$(PY) -m pip install -e ".[dev,bench,mujoco,ray,box2d,atari]"
+	$(PY) -m pip install -e ".[dev,bench,mujoco,ray,box2d,atari,render]"
 	touch $@
 
 demo: venv

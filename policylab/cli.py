@@ -4,6 +4,7 @@
     policylab train ppo CartPole-v1 --total-timesteps 100000 --seed 0 --run-dir runs/x
     policylab train ppo --help                  # the algorithm's own options, with their docs
     policylab eval runs/x --episodes 20
+    policylab eval runs/x --gif agent.gif      # and an animation of one episode
     policylab plot runs/a runs/b --out curve.png
     policylab presets [NAME]                    # published settings, each number with its source
     policylab plan maze --gamma 0.95 --out maze.png
@@ -113,11 +114,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from policylab.agent import load
 
     agent = load(args.run)
-    rets = agent.evaluate(n_episodes=args.episodes, seed=args.seed,
-                          deterministic=not args.stochastic, env=args.env)
-    print(f"{agent.algo} on {args.env or agent.env_id}: {len(rets)} episodes, return "
-          f"{np.mean(rets):.2f} ± {np.std(rets):.2f} (min {np.min(rets):.2f}, "
-          f"max {np.max(rets):.2f})")
+    if args.episodes > 0 or args.gif is None:  # --episodes 0 --gif F: only the animation
+        rets = agent.evaluate(n_episodes=args.episodes, seed=args.seed,
+                              deterministic=not args.stochastic, env=args.env)
+        print(f"{agent.algo} on {args.env or agent.env_id}: {len(rets)} episodes, return "
+              f"{np.mean(rets):.2f} ± {np.std(rets):.2f} (min {np.min(rets):.2f}, "
+              f"max {np.max(rets):.2f})")
+    if args.gif is not None:
+        from policylab.recording import write_episode_gif
+
+        rec = write_episode_gif(agent, args.gif, env=args.env, seed=args.seed,
+                                deterministic=not args.stochastic, max_steps=args.gif_steps)
+        ended = f"return {rec.episode_return:.2f}" if np.isfinite(rec.episode_return) else (
+            f"cut at {rec.steps} steps")
+        print(f"wrote {args.gif}: {len(rec.frames)} frames at {rec.fps:g} fps (one episode, "
+              f"seed {args.seed}, {ended})")
     return 0
 
 
@@ -195,6 +206,10 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=123, help="evaluation seed (default: 123)")
     e.add_argument("--env", default=None, help="evaluate on another env id")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mode")
+    e.add_argument("--gif", default=None, metavar="FILE.gif",
+                   help="also write an animation of one episode (seed --seed) to FILE.gif")
+    e.add_argument("--gif-steps", type=int, default=1000, metavar="N",
+                   help="cap the animated episode at N steps (default: 1000)")
     e.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("plot", help="learning curves of run directories (last-100-episode "

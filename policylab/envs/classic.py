@@ -26,6 +26,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from policylab.envs.render import check_render_mode, import_pygame
+from policylab.errors import EnvError
+
 F32 = np.float32
 
 
@@ -83,7 +86,8 @@ class NativeVectorEnv(gym.vector.VectorEnv):
 
     metadata: ClassVar[dict[str, Any]] = {
         "autoreset_mode": AutoresetMode.SAME_STEP,
-        "render_modes": [],
+        "render_modes": ["rgb_array"],
+        "render_fps": 50,
     }
     state_names: ClassVar[tuple[str, ...]] = ()
     default_max_episode_steps: ClassVar[int | None] = None
@@ -94,8 +98,15 @@ class NativeVectorEnv(gym.vector.VectorEnv):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise gym.error.Error(f"{type(self).__name__} does not render; pass render_mode=None")
+        # only remembered: nothing is drawn (or imported) until render() is called
+        if render_mode == "human":
+            raise EnvError(
+                f"{type(self).__name__} (N copies) draws frames only; pass "
+                "render_mode='rgb_array', or watch one copy with "
+                "gymnasium.make(env_id, render_mode='human')"
+            )
+        self.render_mode = check_render_mode(type(self).__name__, render_mode,
+                                             self.metadata["render_modes"])
         self.max_episode_steps = (
             self.default_max_episode_steps if max_episode_steps is None else max_episode_steps
         )
@@ -149,6 +160,7 @@ class NativeVectorEnv(gym.vector.VectorEnv):
         idx = np.asarray(idx, dtype=np.int64)
         extra = self._extra_state()
         new = copy.copy(self)
+        new.__dict__.pop("_render_cache", None)  # its own drawing state, made when used
         new._alloc(len(idx))
         new.state = self.state[:, idx].copy()
         new.steps = self.steps[idx].copy()
@@ -156,6 +168,47 @@ class NativeVectorEnv(gym.vector.VectorEnv):
         for k, v in extra.items():
             setattr(new, f"_{k}", np.asarray(v)[idx].copy())
         return new
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state.pop("_render_cache", None)  # pygame surfaces, GL contexts: remade when drawn
+        return state
+
+    # --- rendering (render_mode="rgb_array"; never touched by the step) ----------------------
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One ``(H, W, 3)`` uint8 frame per copy, as Gymnasium's vector envs return them."""
+        if self.render_mode is None:
+            gym.logger.warn(f"{type(self).__name__}.render() called without a render_mode; "
+                            "make the env with render_mode='rgb_array'")
+            return None
+        if self.rngs is None:
+            raise gym.error.ResetNeeded(f"call {type(self).__name__}.reset() before render()")
+        return tuple(self.render_copy(i) for i in range(self.num_envs))
+
+    def render_copy(self, i: int) -> np.ndarray:
+        """The frame ``(H, W, 3)`` uint8 of copy ``i`` in its current state.
+
+        The classic tasks set the copy's state on Gymnasium's own env of the task and let its
+        pygame renderer draw it, so the pictures are Gymnasium's.
+        """
+        cache = self.__dict__.setdefault("_render_cache", {})
+        view = cache.get("gymnasium")
+        if view is None:
+            import_pygame()  # Gymnasium's renderer needs it: say which extra brings it
+            view = cache["gymnasium"] = _gymnasium_view(type(self))
+        self._set_view(view, i)
+        return view.render()
+
+    def _set_view(self, view: gym.Env, i: int) -> None:
+        """Put copy ``i``'s state on Gymnasium's env ``view`` (what its renderer reads)."""
+        view.state = self.state[:, i].copy()  # type: ignore[attr-defined]
+
+    def close_extras(self, **kwargs: Any) -> None:
+        cache = self.__dict__.pop("_render_cache", None) or {}
+        for obj in cache.values():
+            close = getattr(obj, "close", None)
+            if close is not None:
+                close()
 
     # --- hooks -------------------------------------------------------------------------------
     def _initial_state(self, rng: np.random.Generator) -> np.ndarray:
@@ -267,6 +320,7 @@ class CartPoleVectorEnv(NativeVectorEnv):
     ``sutton_barto_reward`` gives 0 per step and -1 on failure instead.
     """
 
+    metadata: ClassVar[dict[str, Any]] = {**NativeVectorEnv.metadata, "render_fps": 50}
     state_names = ("x", "x_dot", "theta", "theta_dot")
     default_max_episode_steps = 500
 
@@ -336,6 +390,7 @@ class CartPoleVectorEnv(NativeVectorEnv):
 class PendulumVectorEnv(NativeVectorEnv):
     """Pendulum-v1 (swing-up, torque in [-2, 2]); truncates at 200 steps."""
 
+    metadata: ClassVar[dict[str, Any]] = {**NativeVectorEnv.metadata, "render_fps": 30}
     state_names = ("theta", "theta_dot")
     default_max_episode_steps = 200
 
@@ -376,6 +431,10 @@ class PendulumVectorEnv(NativeVectorEnv):
         self.state[1] = newthdot
         return -costs, self._never
 
+    def _set_view(self, view: gym.Env, i: int) -> None:
+        super()._set_view(view, i)
+        view.last_u = None  # type: ignore[attr-defined]  (the torque arrow: not kept here)
+
     def _observe(self, state: np.ndarray, reset: bool) -> np.ndarray:
         th, thdot = state
         obs = np.empty((th.shape[0], 3), dtype=np.float32)
@@ -392,6 +451,7 @@ def _angle_normalize(x: np.ndarray) -> np.ndarray:
 class MountainCarVectorEnv(NativeVectorEnv):
     """MountainCar-v0 (3 discrete pushes, -1 per step); truncates at 200 steps."""
 
+    metadata: ClassVar[dict[str, Any]] = {**NativeVectorEnv.metadata, "render_fps": 30}
     state_names = ("position", "velocity")
     default_max_episode_steps = 200
 
@@ -443,6 +503,7 @@ class MountainCarContinuousVectorEnv(NativeVectorEnv):
     below rounds where the scalar code computes in float32.
     """
 
+    metadata: ClassVar[dict[str, Any]] = {**NativeVectorEnv.metadata, "render_fps": 30}
     state_names = ("position", "velocity")
     default_max_episode_steps = 999
 
@@ -528,6 +589,7 @@ class MountainCarContinuousVectorEnv(NativeVectorEnv):
 class AcrobotVectorEnv(NativeVectorEnv):
     """Acrobot-v1 (book dynamics, RK4, dt=0.2, -1 per step); truncates at 500 steps."""
 
+    metadata: ClassVar[dict[str, Any]] = {**NativeVectorEnv.metadata, "render_fps": 15}
     state_names = ("theta1", "theta2", "dtheta1", "dtheta2")
     default_max_episode_steps = 500
 
@@ -699,6 +761,17 @@ def register_native_envs() -> None:
             vector_entry_point=f"{__name__}:{cls.__name__}",
             max_episode_steps=max_steps,
         )
+
+
+def _gymnasium_view(cls: type[NativeVectorEnv]) -> gym.Env:
+    """Gymnasium's single env of the task ``cls`` steps, made to draw (``rgb_array``)."""
+    from gymnasium.envs.registration import load_env_creator
+
+    for klass in cls.__mro__:
+        entry = next((ep for c, ep, _ in NATIVE_ENVS.values() if c is klass), None)
+        if entry is not None:
+            return load_env_creator(entry)(render_mode="rgb_array")
+    raise NotImplementedError(f"{cls.__name__} has no frame to draw; implement render_copy")
 
 
 def native_class(env_id: str) -> type[NativeVectorEnv] | None:

@@ -23,6 +23,7 @@ def make_vec(
     num_envs: int = 1,
     seed: int | None = None,
     rescale_actions: bool = True,
+    render_mode: str | None = None,
 ) -> VecEnv:
     """Build a :class:`VecEnv` of ``num_envs`` copies; copy ``i`` is seeded ``seed + i``.
 
@@ -33,6 +34,7 @@ def make_vec(
     vector env), a
     zero-argument callable returning a ``gymnasium.Env`` (synchronous, ``env_id`` None), or an
     existing VecEnv (returned as is). With ``rescale_actions`` Box actions live in [-1, 1].
+    ``render_mode`` (ids only; e.g. ``"rgb_array"``) is passed to the env(s) made.
     """
     if isinstance(env, VecEnv):
         return env
@@ -46,10 +48,11 @@ def make_vec(
         if native is not None:
             cls, spec = native
             backend: Any = NativeBackend(
-                cls(num_envs=num_envs, max_episode_steps=spec.max_episode_steps, **spec.kwargs)
+                cls(num_envs=num_envs, max_episode_steps=spec.max_episode_steps,
+                    render_mode=render_mode, **spec.kwargs)
             )
         else:
-            backend = SyncBackend([_make_registered(env) for _ in range(num_envs)])
+            backend = SyncBackend([_make_registered(env, render_mode) for _ in range(num_envs)])
         return VecEnv(backend, env_id=env, seed=seed, rescale_actions=rescale_actions)
     if isinstance(env, gym.Env):
         if num_envs != 1:
@@ -112,11 +115,12 @@ def _native_vector(env_id: str) -> tuple[type[NativeVectorEnv], Any] | None:
     return None
 
 
-def _make_registered(env_id: str) -> gym.Env:
+def _make_registered(env_id: str, render_mode: str | None = None) -> gym.Env:
     if env_id not in gym.registry:
         raise EnvError(_unknown_id_message(env_id))
     try:
-        made = gym.make(env_id)
+        kwargs = {} if render_mode is None else {"render_mode": render_mode}
+        made = gym.make(env_id, **kwargs)
     except gym.error.Error as e:  # e.g. a missing optional dependency such as mujoco
         raise EnvError(
             f"Gymnasium could not create {env_id!r} ({type(e).__name__}: {e}); install what "

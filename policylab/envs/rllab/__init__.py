@@ -12,8 +12,11 @@ NAMESPACE = "rllab"
 
 def register_rllab_envs() -> None:
     """Register every ``rllab/…`` id; safe to call more than once."""
+    from policylab.envs.render import pick_gl_backend
     from policylab.envs.rllab import basic, hierarchical, locomotion
 
+    # before anything imports mujoco (it fixes its OpenGL backend then): EGL / OSMesa headless
+    pick_gl_backend()
     basic.register()
     locomotion.register()
     hierarchical.register()

@@ -34,6 +34,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from policylab.envs.render import JOINT, LIMIT, LINK, TRACK, Canvas
 from policylab.envs.rllab._solver import (
     LINEAR_SLOP,
     Body,
@@ -42,6 +43,7 @@ from policylab.envs.rllab._solver import (
 )
 from policylab.envs.rllab._trig import sincos
 from policylab.envs.rllab.base import RllabVectorEnv, numba_kernels
+from policylab.errors import EnvError
 
 DENSITY, WIDTH = 5.0, 0.1
 DT, FRAME_SKIP = 0.01, 2
@@ -78,6 +80,18 @@ class AcrobotVectorEnv(RllabVectorEnv):
     act_high = MAX_TORQUE
     reset_modes = ("rllab", "consistent")
     has_kernels = True
+    metadata: ClassVar[dict[str, Any]] = {**RllabVectorEnv.metadata,
+                                          "render_fps": round(1 / (DT * FRAME_SKIP))}
+
+    def __init__(self, *args: Any, max_torque: float = MAX_TORQUE, **kwargs: Any) -> None:
+        # rllab's released model drives the elbow with |u| <= 50 N m; its file keeps a
+        # commented-out +-3 range, which the paper's random acrobot matches (bench/differences.yaml)
+        if not (isinstance(max_torque, (int, float)) and math.isfinite(max_torque)
+                and max_torque > 0):
+            raise EnvError(f"max_torque must be a positive number of N m, got {max_torque!r}; "
+                           f"pass e.g. {MAX_TORQUE} (rllab's released model) or 3.0.")
+        self.act_high = float(max_torque)  # the action space and the clip follow it
+        super().__init__(*args, **kwargs)
 
     def _initial_bodies(self, rng: np.random.Generator, params: np.ndarray) -> list[float]:
         ell = float(params[0])
@@ -282,6 +296,25 @@ class AcrobotVectorEnv(RllabVectorEnv):
         return numba_kernels().acrobot_step(
             self.state, self._elbow_px, self._elbow_py, self._shoulder_px, self._shoulder_py, u,
             self.act_high, self._obs_idx, self.steps, horizon, rew, term, trunc, obs)
+
+    def render_copy(self, i: int) -> np.ndarray:
+        """Copy ``i`` as a 500 × 500 picture: both links from the shoulder at their angles θ₁,
+        θ₂, the joints, and rllab's goal point (0, 2ℓ) for the tip (the links are drawn from
+        the angles, hinged: rllab's reset leaves the elbow open by up to ~0.1 ℓ for a step)."""
+        s = self.state[:, i]
+        ell, th1, th2 = s[0], s[_A1], s[_A2]
+        longest = self.param_ranges["link_length"][1] if self.randomize_params else ell
+        half = 2.0 * max(longest, ell) + 0.4
+        cv = Canvas(500, 500, (-half, half), ycenter=0.0)
+        cv.line([(-half, 2.0 * ell), (half, 2.0 * ell)], TRACK)  # the goal's height
+        cv.circle(0.0, 2.0 * ell, 0.08, LIMIT)
+        elbow = (ell * math.sin(th1), -ell * math.cos(th1))
+        tip = (elbow[0] + ell * math.sin(th2), elbow[1] - ell * math.cos(th2))
+        cv.bar((0.0, 0.0), elbow, WIDTH, LINK)
+        cv.bar(elbow, tip, WIDTH, LINK)
+        cv.circle(0.0, 0.0, 0.07, JOINT)
+        cv.circle(*elbow, 0.07, JOINT)
+        return cv.frame()
 
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
         if self.backend == "numba":  # the same sincos, compiled (NumPy runs it as ~40 passes)

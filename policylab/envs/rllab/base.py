@@ -49,6 +49,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 
 from policylab.envs.classic import NativeVectorEnv
+from policylab.envs.render import Window, check_render_mode
 from policylab.errors import EnvError
 
 VARIANTS = ("", "LS", "NO", "SI")
@@ -174,7 +175,7 @@ class RllabVectorEnv(NativeVectorEnv):
         return "numba"
 
     def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
+        state = super().__getstate__()
         state["_rng_cache"] = None  # raw addresses of this process's generators
         return state
 
@@ -324,16 +325,22 @@ class RllabSingleEnv(gym.Env):
     the state the vector env already reset to, so the draws follow the same stream.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
+                                          "render_fps": 20}
 
     def __init__(self, vector_cls: type[RllabVectorEnv], render_mode: str | None = None,
                  **kwargs: Any) -> None:
         kwargs.pop("max_episode_steps", None)  # gym.make adds the TimeLimit wrapper itself
-        self.venv = vector_cls(num_envs=1, max_episode_steps=None, render_mode=render_mode,
-                               **kwargs)
+        self.render_mode = check_render_mode(vector_cls.__name__.replace("VectorEnv", "Env"),
+                                             render_mode, self.metadata["render_modes"])
+        self.venv = vector_cls(num_envs=1, max_episode_steps=None,
+                               render_mode=None if render_mode is None else "rgb_array", **kwargs)
+        self.metadata = {**self.metadata, "render_fps": self.venv.metadata["render_fps"]}
         self.observation_space = self.venv.single_observation_space
         self.action_space = self.venv.single_action_space
         self._pending: np.ndarray | None = None  # reset obs the vector env already drew
+        self._window = Window(f"{vector_cls.__name__}") if render_mode == "human" else None
+        self._final_frame: np.ndarray | None = None  # the terminal state's picture
 
     @property
     def physical_params(self) -> dict[str, np.ndarray]:
@@ -365,13 +372,56 @@ class RllabSingleEnv(gym.Env):
             if seed is not None:
                 self._np_random = seeding.np_random(seed)[0]
         self._pending = None
+        self._final_frame = None
+        if self._window is not None:
+            self.render()
         return obs, {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.venv.rngs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.asarray(action, dtype=np.float32).reshape(1, 1)
+        before = None if self.render_mode is None else self.venv.get_state_arrays()
         obs, rew, terminated, _, final_obs = self.venv.step_arrays(a)
         done = bool(terminated[0])
         self._pending = obs[0] if done else None
+        if before is not None:
+            self._final_frame = self._terminal_frame(before, a) if done else None
+            if self._window is not None:
+                self.render()
         return final_obs[0], float(rew[0]), done, False, {}
+
+    def _terminal_frame(self, before: tuple[dict[str, np.ndarray], dict[str, Any]],
+                        a: np.ndarray) -> np.ndarray:
+        """The picture of the state an episode ended in.
+
+        The vector env underneath has already reset the copy in the same step, so the step's
+        physics is run again from the state before it (deterministic: the same floats), drawn,
+        and the reset state put back.
+        """
+        venv = self.venv
+        after = venv.get_state_arrays()
+        venv.set_state_arrays(*before)
+        venv._dynamics(a.astype(np.float64).reshape(1))
+        frame = venv.render_copy(0)
+        venv.set_state_arrays(*after)
+        return frame
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the current ``(H, W, 3)`` uint8 frame; ``human``: show it."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with "
+                            "render_mode='rgb_array' or 'human'")
+            return None
+        if self.venv.rngs is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        frame = self._final_frame if self._final_frame is not None else self.venv.render_copy(0)
+        if self._window is None:
+            return frame
+        self._window.show(frame, self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+        self.venv.close()

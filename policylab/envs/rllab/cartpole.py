@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from policylab.envs.render import AXLE, BLACK, LIMIT, POLE, TRACK, Canvas
 from policylab.envs.rllab._solver import ANGULAR_SLOP, LINEAR_SLOP, MAX_ROTATION, MAX_TRANSLATION
 from policylab.envs.rllab.base import RllabVectorEnv, numba_kernels
 
@@ -90,6 +91,8 @@ class CartPoleVectorEnv(RllabVectorEnv):
     # U(low, high) of (x, ẋ, θ, θ̇) at reset
     reset_low: ClassVar[tuple[float, ...]] = ()
     reset_high: ClassVar[tuple[float, ...]] = ()
+    x_limit: ClassVar[float] = 2.4  # |x| past which the episode ends (drawn on the track)
+    metadata: ClassVar[dict[str, Any]] = {**RllabVectorEnv.metadata, "render_fps": round(1 / DT)}
 
     def _initial_bodies(self, rng: np.random.Generator, params: np.ndarray) -> np.ndarray:
         ell = float(params[0])
@@ -223,6 +226,26 @@ class CartPoleVectorEnv(RllabVectorEnv):
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
         return state[[_X, _XD, _TH, _THD]].T
 
+    def render_copy(self, i: int) -> np.ndarray:
+        """Copy ``i`` as a 600 × 400 picture: the track bar through the cart's centre with the
+        x limits marked, the cart at its pose, the pole hinged at the cart's top centre at θ.
+
+        The pole is drawn from the hinge at the observed θ: right after an rllab-mode reset its
+        body still sits off the hinge (the first step's joint correction moves it there).
+        """
+        s = self.state[:, i]
+        ell, x, cy, ca, th = s[0], s[_X], s[_CY], s[_CA], s[_TH]
+        half = self.x_limit + 1.0
+        cv = Canvas(600, 400, (-half, half), ycenter=1.0)
+        cv.box(0.0, CART_H / 2, 0.0, 2 * half + 1.0, 0.2, TRACK)  # the static track body
+        for lim in (-self.x_limit, self.x_limit):
+            cv.line([(lim, CART_H / 2 - 0.3), (lim, CART_H / 2 + 0.3)], LIMIT, width=3)
+        cv.box(x, cy, ca, CART_W, CART_H, BLACK)
+        px, py = x - 0.5 * CART_H * math.sin(ca), cy + 0.5 * CART_H * math.cos(ca)
+        cv.bar((px, py), (px - ell * math.sin(th), py + ell * math.cos(th)), POLE_W, POLE)
+        cv.circle(px, py, 0.06, AXLE)
+        return cv.frame()
+
     def _kernel_step(self, u: np.ndarray, horizon: int, rew: np.ndarray, term: np.ndarray,
                      trunc: np.ndarray, obs: np.ndarray) -> int:
         return numba_kernels().cartpole_step(
@@ -273,6 +296,7 @@ class CartPoleSwingUpVectorEnv(CartPoleVectorEnv):
 
     reset_low = (-1.0, -2.0, math.pi - 1.0, -3.0)
     reset_high = (1.0, 2.0, math.pi + 1.0, 3.0)
+    x_limit = 3.0
     _task = 1  # _kernels.SWINGUP
 
     def _reward_done(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

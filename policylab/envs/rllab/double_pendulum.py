@@ -132,6 +132,8 @@ class DoubleInvertedPendulumVectorEnv(MujocoVectorEnv):
 
     frame_skip = 2
     fields = ("qpos", "qvel", "qfrc_constraint", "site_xpos")
+    camera: ClassVar[dict[str, Any]] = {"type": "fixed", "lookat": (0.0, 0.0, 0.6),
+                                        "distance": 4.0, "elevation": -10.0, "azimuth": 90.0}
     full_forward = True
     obs_dim = 11
     param_ranges: ClassVar[dict[str, tuple[float, float]]] = {

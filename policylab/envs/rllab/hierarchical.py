@@ -116,6 +116,17 @@ class _Gather(_Hierarchical):
                 conaffinity=1, condim=3, rgba=[0.8, 0.9, 0.8, 1],
             )  # fmt: skip
 
+    # the whole walled square from above
+    camera: ClassVar[dict[str, Any]] = {"type": "fixed", "lookat": (0.0, 0.0, 0.0),
+                                        "distance": 19.0, "elevation": -90.0, "azimuth": 90.0}
+
+    def _decorate(self, i: int, scene: Any) -> None:
+        """The uncollected objects as spheres: apples green, bombs red."""
+        for (x, y), kind in zip(self._obj_xy[i][self._obj_alive[i]],
+                                self._obj_type[i][self._obj_alive[i]], strict=True):
+            rgba = (0.2, 0.8, 0.2, 1.0) if kind == APPLE else (0.9, 0.15, 0.15, 1.0)
+            _add_marker(scene, "sphere", (x, y, 0.3), (0.3, 0.3, 0.3), rgba)
+
     def _alloc(self, n: int) -> None:
         super()._alloc(n)  # type: ignore[misc]
         k = self.n_apples + self.n_bombs
@@ -279,6 +290,19 @@ class _Maze(_Hierarchical):
                     for g in robot:
                         spec.add_pair(geomname1=g.name, geomname2=name)
 
+    @property
+    def camera(self) -> dict[str, Any]:  # type: ignore[override]
+        """The whole maze from above (its centre cell is one cell up and right of the start)."""
+        s = self.maze_scaling
+        return {"type": "fixed", "lookat": (s, s, 0.0), "distance": 6.5 * s + self.maze_height * s,
+                "elevation": -90.0, "azimuth": 90.0}
+
+    def _decorate(self, i: int, scene: Any) -> None:
+        """The goal cell as a flat green tile."""
+        minx, maxx, miny, maxy = self._goal_range
+        _add_marker(scene, "box", (0.5 * (minx + maxx), 0.5 * (miny + maxy), 0.02),
+                    (0.5 * (maxx - minx), 0.5 * (maxy - miny), 0.02), (0.2, 0.8, 0.2, 0.6))
+
     def setup(self) -> None:
         super().setup()  # type: ignore[misc]
         segs, goal, self._goal_range, visible = maze_segments(self.maze_scaling)
@@ -332,6 +356,18 @@ class _Maze(_Hierarchical):
         walls = np.where(is_goal, 0.0, reading)
         goals = np.where(is_goal, reading, 0.0)
         return np.concatenate([inner, walls, goals], axis=1)
+
+
+def _add_marker(scene: Any, kind: str, pos: Any, size: Any, rgba: Any) -> None:
+    """Append a visual-only geom (no physics) to a ``mujoco.MjvScene`` before it is drawn."""
+    mj = import_mujoco()
+    if scene.ngeom >= scene.maxgeom:
+        return
+    geom_type = mj.mjtGeom.mjGEOM_SPHERE if kind == "sphere" else mj.mjtGeom.mjGEOM_BOX
+    mj.mjv_initGeom(scene.geoms[scene.ngeom], geom_type, np.asarray(size, dtype=np.float64),
+                    np.asarray(pos, dtype=np.float64), np.eye(3).ravel(),
+                    np.asarray(rgba, dtype=np.float32))
+    scene.ngeom += 1
 
 
 def _subtree(body: Any) -> list[Any]:

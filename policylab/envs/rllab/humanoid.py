@@ -228,6 +228,7 @@ def build_simple_humanoid(add_sensors: Any = None) -> Any:
 class _Humanoid(_Locomotion):
     """rllab's ``SimpleHumanoidEnv`` step (both humanoids)."""
 
+    camera: ClassVar[dict[str, Any]] = {**_Locomotion.camera, "distance": 5.0}
     fields: ClassVar[tuple[str, ...]] = ("qpos", "qvel", "cfrc_ext", "subtree_com",
                                          "subtree_linvel")  # fmt: skip
     full_forward = True

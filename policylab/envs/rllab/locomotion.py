@@ -144,6 +144,7 @@ class SwimmerVectorEnv(_Locomotion):
 
     frame_skip = 50
     obs_dim = 13
+    camera: ClassVar[dict[str, Any]] = {**_Locomotion.camera, "elevation": -60.0}  # it swims flat
 
     @classmethod
     def build_model(cls) -> Any:
@@ -272,6 +273,7 @@ class HalfCheetahVectorEnv(_Locomotion):
     """
 
     obs_dim = 20
+    camera: ClassVar[dict[str, Any]] = {**_Locomotion.camera, "distance": 5.0}
 
     @classmethod
     def build_model(cls) -> Any:
@@ -307,6 +309,8 @@ class AntVectorEnv(_Locomotion):
     full_forward = True
     rne_post = True
     obs_dim = 125
+    camera: ClassVar[dict[str, Any]] = {**_Locomotion.camera, "distance": 6.0,
+                                        "elevation": -30.0}
 
     @classmethod
     def build_model(cls) -> Any:

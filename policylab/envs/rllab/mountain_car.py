@@ -52,11 +52,13 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 from types import ModuleType
 from typing import Any, ClassVar
 
 import numpy as np
 
+from policylab.envs.render import BLACK, FLAG, GROUND, LIMIT, Canvas
 from policylab.envs.rllab import _contact as ct
 from policylab.envs.rllab.base import RllabVectorEnv
 from policylab.errors import EnvError
@@ -103,6 +105,7 @@ class MountainCarVectorEnv(RllabVectorEnv):
     position_obs = (0,)
     act_high = 1.0
     has_kernels = True
+    metadata: ClassVar[dict[str, Any]] = {**RllabVectorEnv.metadata, "render_fps": 20}  # 0.05 s
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -158,6 +161,26 @@ class MountainCarVectorEnv(RllabVectorEnv):
 
     def _full_obs(self, state: np.ndarray) -> np.ndarray:
         return state[[1, 4]].T
+
+    def render_copy(self, i: int) -> np.ndarray:
+        """Copy ``i`` as a 600 × 400 picture: the sine chain of its track width, the goal flag
+        at x = 0.6, the limit x = −2, and the car's box at its pose (x, y, angle)."""
+        s = self.state[:, i]
+        width, x, y, angle = s[0], s[1], s[2], s[3]
+        widest = self.param_ranges["track_width"][1] if self.randomize_params else width
+        half = max(0.5 * max(widest, width), MAX_X) + 0.25
+        cv = Canvas(600, 400, (-half, half), ycenter=1.0)
+        k = np.arange(-ct.M_HALF, ct.M_HALF + 1) / ct.M_HALF
+        chain = np.stack([0.5 * k * width, ct.TRACK_Y + np.sin((k - 0.5) * np.pi)], axis=1)
+        bottom = ct.TRACK_Y - 3.0
+        cv.polygon([*chain, (chain[-1, 0], bottom), (chain[0, 0], bottom)], GROUND)
+        cv.line(chain, BLACK, width=2)
+        cv.line([(-MAX_X, 0.0), (-MAX_X, 2.2)], LIMIT, width=2)
+        gy = ct.TRACK_Y + math.sin((2.0 * GOAL_X / width - 0.5) * math.pi)
+        cv.line([(GOAL_X, gy), (GOAL_X, gy + 0.45)], BLACK, width=2)
+        cv.polygon([(GOAL_X, gy + 0.45), (GOAL_X, gy + 0.33), (GOAL_X + 0.22, gy + 0.39)], FLAG)
+        cv.box(x, y, angle, 2.0 * ct.HX, 2.0 * ct.HY, BLACK)
+        return cv.frame()
 
     # --- exact state: the contact arrays are (N, ...) extras ------------------------------------
     def _extra_state(self) -> dict[str, np.ndarray]:

@@ -41,11 +41,13 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 
 from policylab.envs.classic import NativeVectorEnv
+from policylab.envs.render import Window, check_render_mode, mujoco_renderer, pick_gl_backend
 from policylab.errors import EnvError
 
 
 def import_mujoco() -> Any:
     """The ``mujoco`` module, or an :class:`EnvError` saying how to install it."""
+    pick_gl_backend()  # MuJoCo fixes its OpenGL backend on import: EGL / OSMesa headless
     try:
         import mujoco
     except ImportError as e:
@@ -135,6 +137,11 @@ class MujocoVectorEnv(NativeVectorEnv):
     subtree_vel: ClassVar[bool] = False  # subtree_linvel read (mj_subtreeVel)
     obs_dim: ClassVar[int] = 0
     _models: ClassVar[dict[type, Any]] = {}
+    # rendering: frame size (Gymnasium's MuJoCo default) and camera; "track" follows
+    # ``camera_body`` from the side (azimuth 90: looking along +y), "fixed" looks at ``lookat``
+    frame_size: ClassVar[tuple[int, int]] = (480, 480)  # (height, width)
+    camera: ClassVar[dict[str, Any]] = {"type": "track", "body": "torso", "distance": 4.0,
+                                        "elevation": -20.0, "azimuth": 90.0}
 
     def __init__(
         self,
@@ -169,6 +176,9 @@ class MujocoVectorEnv(NativeVectorEnv):
         self._noise_scale = np.concatenate([np.full(nq, 0.01), np.full(nv, 0.1)])
         self.setup()
         super().__init__(num_envs, max_episode_steps, render_mode)
+        # one env step is frame_skip MuJoCo steps
+        fps = 1.0 / (float(self.model.opt.timestep) * self.frame_skip)
+        self.metadata = {**self.metadata, "render_fps": fps}
 
     # --- model ------------------------------------------------------------------------------
     @classmethod
@@ -505,9 +515,52 @@ class MujocoVectorEnv(NativeVectorEnv):
         if self.subtree_vel:  # (the subtree sensors, if any, already did it in mj_forward)
             self.mujoco.mj_subtreeVel(m, d)
 
+    # --- rendering (render_mode="rgb_array"; the step never touches it) ----------------------
+    def render_copy(self, i: int) -> np.ndarray:
+        """The frame ``(H, W, 3)`` uint8 of copy ``i`` from ``mujoco.Renderer`` (see
+        :func:`policylab.envs.render.pick_gl_backend` for the OpenGL backend)."""
+        cache = self.__dict__.setdefault("_render_cache", {})
+        m = self.models[i]
+        held = cache.get("mujoco")
+        if held is None or held[0] is not m:  # a copy with its own model (SI) needs its own
+            if held is not None:
+                held[1].close()
+            h, w = self.frame_size
+            held = cache["mujoco"] = (m, mujoco_renderer(self.mujoco, m, h, w),
+                                      self._make_camera(m))
+        _, renderer, cam = held
+        renderer.update_scene(self.datas[i], camera=cam)
+        flags = renderer.scene.flags
+        # no shadows or floor reflections: software OpenGL (Mesa's llvmpipe, what EGL is on a
+        # machine without a GPU) draws a 480 × 480 frame ~4x faster without them
+        flags[self.mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        flags[self.mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self._decorate(i, renderer.scene)
+        return renderer.render()
+
+    def _make_camera(self, m: Any) -> Any:
+        mj, c = self.mujoco, self.camera
+        cam = mj.MjvCamera()
+        mj.mjv_defaultFreeCamera(m, cam)
+        if c["type"] == "track":
+            cam.type = mj.mjtCamera.mjCAMERA_TRACKING
+            cam.trackbodyid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, c["body"])
+        else:
+            cam.lookat[:] = c["lookat"]
+        cam.distance, cam.elevation, cam.azimuth = c["distance"], c["elevation"], c["azimuth"]
+        return cam
+
+    def _decorate(self, i: int, scene: Any) -> None:
+        """Add task markers to copy ``i``'s scene before drawing (gather objects, maze goal)."""
+
+    def close_extras(self, **kwargs: Any) -> None:
+        cache = self.__dict__.pop("_render_cache", None) or {}
+        if "mujoco" in cache:
+            cache["mujoco"][1].close()
+
     # pickling (and deepcopy): the module and the views into each MjData are rebuilt
     _DERIVED = ("mujoco", "f", "_bufs", "_views", "_ctrl_views", "_loop", "_qpv", "_qpv_rows",
-                "_fns")  # fmt: skip
+                "_fns", "_render_cache")  # fmt: skip
 
     def __getstate__(self) -> dict[str, Any]:
         state = {k: v for k, v in self.__dict__.items() if k not in self._DERIVED}
@@ -529,6 +582,7 @@ class MujocoVectorEnv(NativeVectorEnv):
         idx = np.asarray(idx, dtype=np.int64)
         extra = self._extra_state()
         new = copy.copy(self)
+        new.__dict__.pop("_render_cache", None)  # its own renderer, made when used
         NativeVectorEnv._alloc(new, len(idx))
         new.models = [self.models[i] for i in idx]
         new.datas = [copy.copy(self.datas[i]) for i in idx]
@@ -551,15 +605,20 @@ class RllabMujocoEnv(gym.Env):
     Subclasses set ``vector_class``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
+                                          "render_fps": 20}
     vector_class: ClassVar[type[MujocoVectorEnv]]
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
-        if render_mode is not None:
-            raise gym.error.Error(f"{type(self).__name__} does not render; pass render_mode=None")
-        self.venv = self.vector_class(num_envs=1, max_episode_steps=None, autoreset=False, **kwargs)
+        self.render_mode = check_render_mode(type(self).__name__, render_mode,
+                                             self.metadata["render_modes"])
+        self.venv = self.vector_class(num_envs=1, max_episode_steps=None, autoreset=False,
+                                      render_mode=None if render_mode is None else "rgb_array",
+                                      **kwargs)
+        self.metadata = {**self.metadata, "render_fps": self.venv.metadata["render_fps"]}
         self.observation_space = self.venv.single_observation_space
         self.action_space = self.venv.single_action_space
+        self._window = Window(type(self).__name__) if render_mode == "human" else None
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -567,11 +626,35 @@ class RllabMujocoEnv(gym.Env):
         super().reset(seed=seed)
         if options:
             raise gym.error.Error(f"{type(self).__name__}.reset takes no options")
-        return self.venv.reset_arrays(seed)[0].copy(), {}
+        obs = self.venv.reset_arrays(seed)[0].copy()
+        if self._window is not None:
+            self.render()
+        return obs, {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, rew, terminated, _, _ = self.venv.step_arrays(np.asarray(action)[None])
+        if self._window is not None:
+            self.render()
         return obs[0].copy(), float(rew[0]), bool(terminated[0]), False, {}
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the current ``(H, W, 3)`` uint8 frame; ``human``: show it."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with "
+                            "render_mode='rgb_array' or 'human'")
+            return None
+        if self.venv.rngs is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        frame = self.venv.render_copy(0)
+        if self._window is None:
+            return frame
+        self._window.show(frame, self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+        self.venv.close()
 
     @property
     def data(self) -> Any:

@@ -1,0 +1,80 @@
+"""``policylab eval RUN --gif`` and the recording under it: an animation of the trained agent."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import policylab as pl
+from policylab.errors import EnvError
+
+pytest.importorskip("pygame")
+Image = pytest.importorskip("PIL.Image")
+
+
+def run(*args):
+    p = subprocess.run([sys.executable, "-m", "policylab", *args], capture_output=True,
+                       text=True, timeout=300)
+    return p.returncode, p.stdout, p.stderr
+
+
+@pytest.fixture(scope="module")
+def cartpole_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("run") / "agent"
+    agent = pl.train("ppo", "rllab/CartPoleBalancing-v0", total_timesteps=256, seed=0,
+                     num_envs=2, num_steps=64)
+    agent.save(path)
+    return path
+
+
+def test_eval_gif_writes_an_animation_of_one_episode(cartpole_run, tmp_path):
+    gif = tmp_path / "out" / "agent.gif"
+    rc, out, err = run("eval", str(cartpole_run), "--episodes", "1", "--gif", str(gif),
+                       "--gif-steps", "40")
+    assert rc == 0, err
+    assert "1 episodes" in out and f"wrote {gif}" in out and "at 20 fps" in out
+    with Image.open(gif) as im:
+        assert im.size == (600, 400) and im.n_frames > 1
+        assert im.info["duration"] == 50  # rllab's 0.05 s step
+        im.seek(im.n_frames - 1)
+        last = np.asarray(im.convert("RGB"))
+    assert (np.all(last == 0, axis=2)).sum() > 1000  # the black cart is in the picture
+
+
+def test_eval_gif_only_and_bad_input_is_one_sentence(cartpole_run, tmp_path):
+    gif = tmp_path / "a.gif"
+    rc, out, err = run("eval", str(cartpole_run), "--episodes", "0", "--gif", str(gif),
+                       "--gif-steps", "5")
+    assert rc == 0, err
+    assert "episodes, return" not in out and gif.is_file()
+    rc, out, err = run("eval", str(cartpole_run), "--gif", str(gif), "--gif-steps", "0")
+    assert rc == 2 and "records nothing" in err and "Traceback" not in err
+
+
+def test_recording_is_reproducible_and_follows_the_episode(cartpole_run):
+    from policylab.recording import record_episode
+
+    agent = pl.load(cartpole_run)
+    a = record_episode(agent, seed=5, max_steps=30)
+    b = record_episode(agent, seed=5, max_steps=30)
+    assert len(a.frames) == len(b.frames) > 1 and a.fps == 20
+    assert all(np.array_equal(x, y) for x, y in zip(a.frames, b.frames, strict=True))
+    assert not np.array_equal(a.frames[0], a.frames[-1])
+
+
+def test_recording_works_for_classic_and_mujoco_ids():
+    from policylab.recording import record_episode
+
+    agent = pl.train("random", "CartPole-v1", total_timesteps=64, seed=0)
+    rec = record_episode(agent, max_steps=8)
+    assert rec.frames[0].shape == (400, 600, 3) and len(rec.frames) > 1
+    try:
+        agent = pl.train("random", "rllab/Swimmer-v0", total_timesteps=16, seed=0)
+        rec = record_episode(agent, max_steps=3)
+    except EnvError as e:  # no mujoco, or no OpenGL backend for it here
+        pytest.skip(str(e))
+    assert len(rec.frames) == 4 and rec.frames[0].shape == (480, 480, 3)
+    assert np.isnan(rec.episode_return)  # cut at max_steps, not ended
