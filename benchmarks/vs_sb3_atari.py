@@ -1,0 +1,160 @@
+"""policylab against Stable-Baselines3 on Atari, side by side in one process run.
+
+Three measurements, each printed with its ratio (policylab / peer):
+
+1. **PPO training fps** at the zoo / CleanRL Atari settings (8 envs × 128 steps, 4 epochs of 4
+   minibatches, Nature CNN): policylab's ``zoo-atari-ppo`` preset on ale-py's ``AtariVectorEnv``
+   against SB3's ``PPO("CnnPolicy")`` on ``make_atari_env`` (its ``AtariWrapper``) in a
+   ``SubprocVecEnv`` with ``VecFrameStack(4)``.
+2. **DQN training fps** at the zoo Atari settings (one env, replay 100,000, an update every 4
+   steps, minibatch 32) except ``learning_starts`` (``--dqn-starts``, so a short run trains):
+   policylab's ``zoo-atari-dqn`` preset against SB3's ``DQN("CnnPolicy")``.
+3. **Env stepping** with random actions at 8 and 32 copies: ``AtariVectorEnv`` (through
+   ``policylab.envs.make_vec``) against Gymnasium's ``AsyncVectorEnv`` of
+   ``AtariPreprocessing`` + ``FrameStackObservation`` (the same frames), and envpool where it
+   is installed.
+
+Both libraries train on ``PongNoFrameskip-v4`` (no sticky actions: what SB3's AtariWrapper is
+meant for), with ``--threads`` torch threads each; fps = env steps / wall seconds of ``learn``
+(env creation excluded). Needs the ``bench`` and ``atari`` extras. The numbers depend on what
+else the machine runs: run it pinned and alone where you can, e.g.
+
+    taskset -c 0,1 python benchmarks/vs_sb3_atari.py --threads 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+GAME = "PongNoFrameskip-v4"
+
+
+def ppo_policylab(steps: int, seed: int) -> float:
+    import policylab as pl
+
+    t0 = time.perf_counter()
+    pl.train("ppo", GAME, preset="zoo-atari-ppo", total_timesteps=steps, seed=seed,
+             num_threads=None)
+    return steps / (time.perf_counter() - t0)
+
+
+def ppo_sb3(steps: int, seed: int) -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_atari_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv, VecFrameStack
+
+    env = VecFrameStack(make_atari_env(GAME, n_envs=8, seed=seed, vec_env_cls=SubprocVecEnv),
+                        n_stack=4)
+    model = PPO("CnnPolicy", env, n_steps=128, batch_size=256, n_epochs=4, learning_rate=2.5e-4,
+                clip_range=0.1, ent_coef=0.01, vf_coef=0.5, seed=seed, verbose=0)
+    t0 = time.perf_counter()
+    model.learn(steps)
+    fps = steps / (time.perf_counter() - t0)
+    env.close()
+    return fps
+
+
+def dqn_policylab(steps: int, starts: int, seed: int) -> float:
+    import policylab as pl
+
+    t0 = time.perf_counter()
+    pl.train("dqn", GAME, preset="zoo-atari-dqn", total_timesteps=steps, seed=seed,
+             learning_starts=starts, num_threads=None)
+    return steps / (time.perf_counter() - t0)
+
+
+def dqn_sb3(steps: int, starts: int, seed: int) -> float:
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.env_util import make_atari_env
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    env = VecFrameStack(make_atari_env(GAME, n_envs=1, seed=seed), n_stack=4)
+    model = DQN("CnnPolicy", env, buffer_size=100_000, learning_rate=1e-4, batch_size=32,
+                learning_starts=starts, target_update_interval=1000, train_freq=4,
+                gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01,
+                optimize_memory_usage=False, seed=seed, verbose=0)
+    t0 = time.perf_counter()
+    model.learn(steps)
+    fps = steps / (time.perf_counter() - t0)
+    env.close()
+    return fps
+
+
+def step_rate(make, n: int, steps: int) -> float:
+    """Vector steps × copies per second of random actions (after one reset)."""
+    env, act = make(n)
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env(rng.integers(0, act, n))
+    rate = n * steps / (time.perf_counter() - t0)
+    return rate
+
+
+def ale_vector(n: int):
+    import policylab as pl
+
+    venv = pl.envs.make_vec(GAME, num_envs=n, seed=0)
+    venv.reset()
+    return venv.step, int(venv.single_action_space.n)
+
+
+def gym_async(n: int):
+    import gymnasium as gym
+
+    from policylab.envs.atari import make_atari_env
+
+    env = gym.vector.AsyncVectorEnv([lambda: make_atari_env(GAME) for _ in range(n)])
+    env.reset(seed=0)
+    return env.step, int(env.single_action_space.n)
+
+
+def envpool_vector(n: int):
+    import envpool
+
+    env = envpool.make_gymnasium(GAME.replace("NoFrameskip-v4", "-v5"), num_envs=n, seed=0)
+    env.reset()
+    return env.step, int(env.action_space.n)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--threads", type=int, default=2, help="torch threads for each library")
+    ap.add_argument("--ppo-steps", type=int, default=8 * 128 * 4, help="PPO env steps")
+    ap.add_argument("--dqn-steps", type=int, default=6_000, help="DQN env steps")
+    ap.add_argument("--dqn-starts", type=int, default=1_000, help="DQN learning_starts")
+    ap.add_argument("--env-steps", type=int, default=300, help="vector steps per env timing")
+    ap.add_argument("--copies", type=int, nargs="+", default=[8, 32])
+    ap.add_argument("--skip", nargs="*", default=[], choices=["ppo", "dqn", "envs"])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    rows: list[tuple[str, float, float]] = []
+    if "ppo" not in args.skip:
+        rows.append(("PPO training fps (8 envs)", ppo_policylab(args.ppo_steps, args.seed),
+                     ppo_sb3(args.ppo_steps, args.seed)))
+    if "dqn" not in args.skip:
+        rows.append(("DQN training fps (1 env)",
+                     dqn_policylab(args.dqn_steps, args.dqn_starts, args.seed),
+                     dqn_sb3(args.dqn_steps, args.dqn_starts, args.seed)))
+    if "envs" not in args.skip:
+        for n in args.copies:
+            ale = step_rate(ale_vector, n, args.env_steps)
+            rows.append((f"env steps/s, {n} copies: AtariVectorEnv vs AsyncVectorEnv", ale,
+                         step_rate(gym_async, n, max(20, args.env_steps // 4))))
+            try:
+                rows.append((f"env steps/s, {n} copies: AtariVectorEnv vs envpool", ale,
+                             step_rate(envpool_vector, n, args.env_steps)))
+            except ImportError:
+                print(f"envpool is not installed: no envpool row at {n} copies")
+    print(f"\n{'measurement':<62} {'policylab':>10} {'peer':>10} {'ratio':>7}")
+    for name, ours, peer in rows:
+        print(f"{name:<62} {ours:>10.1f} {peer:>10.1f} {ours / peer:>6.2f}x")
+
+
+if __name__ == "__main__":
+    main()
