@@ -171,18 +171,26 @@ def _speed_for(speeds: dict[tuple[str, str, str], float], run: Any) -> float:
     protocol and task; else, from the algorithm's speed on a listed task, its own cost per step
     (that time less the listed task's env time) plus this task's env time (the slowest such
     estimate); else the algorithm's slowest listed task."""
+    return _speed_source(speeds, run)[0]
+
+
+def _speed_source(speeds: dict[tuple[str, str, str], float], run: Any) -> tuple[float, str]:
+    """:func:`_speed_for` and where it comes from: 'store' (finished runs of the store),
+    'speeds.yaml' (measured for this task), 'env-scaled' (another task's figure with this
+    task's env time), 'other task' (the slowest listed task) or '?' (none)."""
     cfg = run.config
     proto = str(cfg.get("protocol"))
-    for key in ((f"b{cfg.get('batch_size')}", run.algo, run.task), (proto, run.algo, run.task)):
+    for key, source in (((f"b{cfg.get('batch_size')}", run.algo, run.task), "store"),
+                        ((proto, run.algo, run.task), "speeds.yaml")):
         if key in speeds:
-            return speeds[key]
+            return speeds[key], source
     listed = {t: v for (p, a, t), v in speeds.items() if a == run.algo and p == proto}
     env = {t: v for (p, _, t), v in speeds.items() if p == f"env:{proto}"}
     if run.task in env:
         own = [max(1.0 / v - 1.0 / env[t], 0.0) for t, v in listed.items() if t in env]
         if own:
-            return 1.0 / (max(own) + 1.0 / env[run.task])
-    return min(listed.values()) if listed else math.nan
+            return 1.0 / (max(own) + 1.0 / env[run.task]), "env-scaled"
+    return (min(listed.values()), "other task") if listed else (math.nan, "?")
 
 
 # ---------------------------------------------------------------------------- status / export
@@ -401,12 +409,12 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
     for r in plan:
         cells.setdefault((r.task, r.algo), []).append(r)
     w = max([len(t) for t, _ in cells] + [4])
-    print(f"  {'task':{w}s}  {'algo':9s}  runs  todo  steps/run    steps/s   time/run")
+    print(f"  {'task':{w}s}  {'algo':9s}  runs  todo  steps/run    steps/s   time/run  source")
     total_t, todo_n, todo_steps, unknown = 0.0, 0, 0, 0
     for (task, algo), runs in cells.items():
         todo = [r for r in runs if (r.task, r.algo, r.seed, config_hash(r.config))
                 not in done_keys]
-        sps = _speed_for(speeds, runs[0])
+        sps, source = _speed_source(speeds, runs[0])
         per = runs[0].steps / sps if math.isfinite(sps) else math.nan
         if math.isfinite(per):
             total_t += per * len(todo)
@@ -416,14 +424,15 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
         todo_steps += sum(r.steps for r in todo)
         sps_s = f"{sps:9.0f}" if math.isfinite(sps) else "        ?"
         print(f"  {task:{w}s}  {algo:9s}  {len(runs):4d}  {len(todo):4d}  {runs[0].steps:9d}  "
-              f"{sps_s}  {_fmt_time(per):>9s}")
+              f"{sps_s}  {_fmt_time(per):>9s}  {source}")
     for n in notes:
         print(f"  skipped: {n}")
     print(f"total: {len(plan)} runs ({todo_n} to run), {todo_steps:,} env steps to run; "
           f"estimated {_fmt_time(total_t)} of one core, {_fmt_time(total_t / workers)} on "
           f"{workers} workers" + (f" (+ {unknown} runs of unknown speed)" if unknown else ""))
-    print("speeds: the store's finished runs (wall time) where it has them, else "
-          "policylab/bench/speeds.yaml (CPU time of one core; see docs/bench.md)")
+    print("source: 'store' = the store's finished runs (wall time); 'speeds.yaml' = measured "
+          "on one core (benchmarks/paper_costs.py --write measures this machine); "
+          "'env-scaled' / 'other task' = another task's figure (see docs/bench.md)")
     return 0
 
 
