@@ -2,7 +2,8 @@
 
 Generic over any environment that draws ``rgb_array`` frames: the episode runs through the same
 :func:`~policylab.envs.make_vec` pipeline as :meth:`Agent.evaluate` (one copy, made with
-``render_mode="rgb_array"``), and each frame is what the env's ``render()`` returns for that copy.
+``render_mode="rgb_array"``), and each frame is what the vector backend's ``render()`` (where
+it has one) or its env's ``render()`` returns for that copy.
 The vector env resets a finished copy within its final step, so the last frame is the state
 before that step.
 """
@@ -33,9 +34,15 @@ class Recording(NamedTuple):
 
 
 def _frame(backend: Any, env_name: str) -> np.ndarray:
-    """Copy 0's frame from a policylab vector backend (native or Gymnasium's SyncVectorEnv)."""
-    env = getattr(backend, "env", None)
-    frames = None if env is None or not hasattr(env, "render") else env.render()
+    """Copy 0's frame from a policylab vector backend: its own ``render()`` where it has one
+    (a backend over an engine of its own, e.g. Atari's), else its env's (native or Gymnasium's
+    ``SyncVectorEnv``: one frame per copy)."""
+    source = backend if callable(getattr(backend, "render", None)) else getattr(backend, "env",
+                                                                               None)
+    try:
+        frames = None if source is None or not hasattr(source, "render") else source.render()
+    except NotImplementedError:  # gymnasium.vector.VectorEnv's default
+        frames = None
     if isinstance(frames, (tuple, list)) and frames:
         frames = frames[0]
     arr = None if frames is None else np.asarray(frames)

@@ -78,3 +78,38 @@ def test_recording_works_for_classic_and_mujoco_ids():
         pytest.skip(str(e))
     assert len(rec.frames) == 4 and rec.frames[0].shape == (480, 480, 3)
     assert np.isnan(rec.episode_return)  # cut at max_steps, not ended
+
+
+class _Blind(__import__("gymnasium").Env):
+    """A task that draws nothing (render returns None)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode=None):
+        import gymnasium as gym
+
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.render_mode = render_mode
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, False, False, {}
+
+    def render(self):
+        return None
+
+
+def test_recording_an_env_without_frames_is_one_sentence():
+    import gymnasium as gym
+
+    from policylab.recording import record_episode
+
+    if "policylab-test/Blind-v0" not in gym.registry:
+        gym.register("policylab-test/Blind-v0", entry_point=_Blind, max_episode_steps=5)
+    agent = pl.train("random", "policylab-test/Blind-v0", total_timesteps=8, seed=0)
+    with pytest.raises(EnvError, match="gave no rgb_array frame to record"):
+        record_episode(agent, max_steps=2)
