@@ -81,6 +81,10 @@ class Config(BaseConfig):
     """Minibatch size of the critic regression (baseline='value')."""
     linear_reg: float = 1e-5
     """Initial ridge coefficient of the linear baseline (×10 while the solve is ill-posed)."""
+    bootstrap_truncated: bool = True
+    """With the linear baseline: at a time-limit cut, bootstrap the advantages and the baseline's
+    return targets from b(final observation) (True), or end the path there with value 0, as
+    rllab's sampler does for every path end, horizon cuts included (False: the paper's code)."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the policy (and critic) MLPs."""
     activation: str = "tanh"
@@ -205,7 +209,8 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     if cfg.baseline == "value":
         vf_opt = torch.optim.Adam(policy.critic_parameters(), lr=cfg.vf_learning_rate)
         tracked["vf_optimizer"] = vf_opt
-    lin = RolloutLinearBaseline(run.observation_space.shape, cfg.num_envs, cfg.linear_reg)
+    lin = RolloutLinearBaseline(run.observation_space.shape, cfg.num_envs, cfg.linear_reg,
+                                cfg.bootstrap_truncated)
     if cfg.baseline == "linear":
         tracked.update(lin.tracked())
     carried = RecurrentState(policy, cfg.num_envs) if is_recurrent(policy) else None

@@ -77,6 +77,10 @@ class Config(BaseConfig):
     """Adam minibatch size (optimizer='adam')."""
     linear_reg: float = 1e-5
     """Initial ridge coefficient of the linear baseline."""
+    bootstrap_truncated: bool = True
+    """With the linear baseline: at a time-limit cut, bootstrap the advantages and the baseline's
+    return targets from b(final observation) (True), or end the path there with value 0, as
+    rllab's sampler does for every path end, horizon cuts included (False: the paper's code)."""
     vf_learning_rate: float = 1e-3
     """Adam step size of the critic (baseline='value')."""
     vf_iters: int = 5
@@ -204,7 +208,7 @@ def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
 def train(cfg: Config, run: Run) -> ActorCritic:
     policy = build_policy(cfg, run.observation_space, run.action_space)
     obs_shape = tuple(run.observation_space.shape)
-    lin = RolloutLinearBaseline(obs_shape, cfg.num_envs, cfg.linear_reg)
+    lin = RolloutLinearBaseline(obs_shape, cfg.num_envs, cfg.linear_reg, cfg.bootstrap_truncated)
     tracked: dict[str, Any] = {"policy": policy}
     vf_opt = None
     if cfg.baseline == "linear":

@@ -88,6 +88,10 @@ class Config(BaseConfig):
     baseline, ridge-fitted on the returns of each batch)."""
     linear_reg: float = 1e-5
     """Initial ridge coefficient of the linear baseline (×10 while the solve is ill-posed)."""
+    bootstrap_truncated: bool = True
+    """With the linear baseline: at a time-limit cut, bootstrap the advantages and the baseline's
+    return targets from b(final observation) (True), or end the path there with value 0, as
+    rllab's sampler does for every path end, horizon cuts included (False: the paper's code)."""
     vf_learning_rate: float = 1e-3
     """Adam step size of the critic."""
     vf_iters: int = 5

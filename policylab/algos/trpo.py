@@ -95,6 +95,10 @@ class Config(BaseConfig):
     baseline, ridge-fitted on the returns of each batch)."""
     linear_reg: float = 1e-5
     """Initial ridge coefficient of the linear baseline (×10 while the solve is ill-posed)."""
+    bootstrap_truncated: bool = True
+    """With the linear baseline: at a time-limit cut, bootstrap the advantages and the baseline's
+    return targets from b(final observation) (True), or end the path there with value 0, as
+    rllab's sampler does for every path end, horizon cuts included (False: the paper's code)."""
     vf_learning_rate: float = 1e-3
     """Adam step size of the critic."""
     vf_iters: int = 5
@@ -326,7 +330,8 @@ def batch_loop(cfg: Any, run: Run, policy: ActorCritic,
         vf_opt = torch.optim.Adam(policy.critic_parameters(), lr=cfg.vf_learning_rate)
         run.track(policy=policy, optimizer=vf_opt, **rec)  # resuming: loads their state here
     else:
-        lin = RolloutLinearBaseline(run.observation_space.shape, cfg.num_envs, cfg.linear_reg)
+        lin = RolloutLinearBaseline(run.observation_space.shape, cfg.num_envs, cfg.linear_reg,
+                                   cfg.bootstrap_truncated)
         run.track(policy=policy, **lin.tracked(), **rec)
     buf = (RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
                                     run.action_space) if carried is None else

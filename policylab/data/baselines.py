@@ -112,12 +112,15 @@ class RolloutLinearBaseline:
     method that offers ``baseline='linear'`` (REINFORCE, TNPG, TRPO, RWR, PPO, A2C).
 
     Per iteration, rllab's order: pass :attr:`on_transition` to ``collect``; :meth:`fill` writes
-    b(s_t) into ``buf.value`` and b(s_{t+1}) into ``buf.next_value`` with the *previous* fit;
+    b(s_t) into ``buf.value`` and b(s_{t+1}) into ``buf.next_value`` with the *previous* fit
+    (0 after a time-limit cut with ``bootstrap_truncated=False``, as rllab's sampler does);
     the caller computes its returns / advantages from them; :meth:`fit` refits w on this batch's
     discounted returns Ĝ for the next one. Track :meth:`tracked` so a resume is exact.
     """
 
-    def __init__(self, obs_shape: tuple[int, ...], num_envs: int, reg: float = 1e-5) -> None:
+    def __init__(self, obs_shape: tuple[int, ...], num_envs: int, reg: float = 1e-5,
+                 bootstrap_truncated: bool = True) -> None:
+        self.bootstrap_truncated = bool(bootstrap_truncated)
         self.obs_shape = tuple(int(s) for s in obs_shape)
         self.baseline = LinearFeatureBaseline(int(np.prod(self.obs_shape)), reg)
         self.clock = EpisodeClock(num_envs)
@@ -140,6 +143,10 @@ class RolloutLinearBaseline:
         buf.value.copy_(torch.from_numpy(self.baseline.predict(obs, self._t).reshape(T, N)))
         buf.next_value.copy_(torch.from_numpy(
             self.baseline.predict(nxt, self._t + 1).reshape(T, N)))
+        if not self.bootstrap_truncated:
+            # rllab's sampler: a path cut at the horizon ends like any other, value 0 after it
+            # (so the advantages and the fit's return targets Ĝ are sums to the cut)
+            buf.next_value.masked_fill_(buf.truncated.bool(), 0.0)
 
     def fit(self, buf: Any, returns: Any) -> None:
         """Refit w on this batch: ``returns`` Ĝ ``(T, N)`` of the states in ``buf.obs``."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import importlib
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -176,3 +177,39 @@ def test_linear_baseline_resume_is_exact(tmp_path, algo):
     resumed = pl.train(algo, "CartPole-v1", resume=tmp_path / "r", total_timesteps=total)
     a, b = full.policy.state_dict(), resumed.policy.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_path_cut_at_the_horizon_can_end_like_rllab_s(monkeypatch):
+    """bootstrap_truncated=False (the paper protocol): after a time-limit cut the baseline's
+    next value is 0, so GAE and the fit's return targets equal those of a terminal step."""
+    from policylab.data import RolloutBuffer
+    from policylab.data.baselines import RolloutLinearBaseline
+    from policylab.data.returns import gae
+
+    T, N = 6, 2
+    rng = np.random.default_rng(0)
+    buf = RolloutBuffer(T, N, (3,), (1,))
+    buf.obs.copy_(torch.from_numpy(rng.normal(size=(T, N, 3)).astype(np.float32)))
+    buf.final_obs.copy_(torch.from_numpy(rng.normal(size=(T, N, 3)).astype(np.float32)))
+    buf.rew.copy_(torch.from_numpy(rng.normal(size=(T, N)).astype(np.float32)))
+    buf.truncated[2, 0] = 1.0  # copy 0 is cut at step 2
+    out = {}
+    fit_obs, fit_g = rng.normal(size=(T * N, 3)), rng.normal(size=T * N)
+    for boot in (True, False):
+        lin = RolloutLinearBaseline((3,), N, bootstrap_truncated=boot)
+        lin.baseline.fit(fit_obs, np.arange(T * N) % 4, fit_g)  # the same nonzero fit
+        for t in range(T):  # the clock as collect would advance it
+            lin.on_transition(SimpleNamespace(terminated=np.zeros(N, bool),
+                                              truncated=buf.truncated[t].numpy().astype(bool)))
+        lin.fill(buf)
+        out[boot] = buf.next_value.clone()
+    assert out[True][2, 0] != 0.0 and out[False][2, 0] == 0.0
+    mask = torch.ones(T, N, dtype=torch.bool)
+    mask[2, 0] = False
+    torch.testing.assert_close(out[True][mask], out[False][mask])
+    # with the cut's next value at 0, GAE is that of a terminal step there
+    term = torch.zeros(T, N)
+    term[2, 0] = 1.0
+    a_cut, _ = gae(buf.rew, buf.value, out[False], torch.zeros(T, N), buf.truncated, 0.99, 1.0)
+    a_term, _ = gae(buf.rew, buf.value, out[False], term, torch.zeros(T, N), 0.99, 1.0)
+    torch.testing.assert_close(a_cut, a_term)

@@ -52,6 +52,6 @@ def test_the_paper_protocol_runs_the_paper_variants_and_quick_keeps_the_released
     assert quick.run_config("rllab/CartPoleBalancing-v0", "basic", "trpo")["env"] == \
         "rllab/CartPoleBalancing-v0"
     opts = cfg["options"]
-    assert opts["fvp_subsample"] == 0.1
+    assert opts["fvp_subsample"] == 0.1 and opts["bootstrap_truncated"] is False
     ddpg = paper.run_config("rllab/CartPoleBalancing-v0", "basic", "ddpg")["options"]
     assert ddpg["actor_learning_rate"] == 1e-3

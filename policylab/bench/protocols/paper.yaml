@@ -110,16 +110,23 @@ algorithms:
   # horizon) or ddpg (env steps, one gradient step per env step). preset: false = no preset;
   # presets: {category: name} replaces the category's preset for this algorithm.
   random: {kind: batch, preset: false}
-  reinforce: {kind: batch}
+  reinforce:
+    kind: batch
+    options:
+      bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
   tnpg:
     kind: batch
     # TNPG's step is already the full natural step, taken unconditionally (as rllab 450f0f7:
     # the one trial is always kept; later rllab rejects it when the loss does not improve)
     options:
+      bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
       fvp_subsample:
         value: 0.1
         source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: the Fisher-vector products on 10% of the batch; 1.0 only from 8725118 (2016-09-29)"
-  rwr: {kind: batch}
+  rwr:
+    kind: batch
+    options:
+      bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
   reps:
     kind: batch
     # policylab's REPS has no recurrent policy: on the partially observable tasks it keeps the
@@ -128,6 +135,7 @@ algorithms:
   trpo:
     kind: batch
     options:
+      bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
       fvp_subsample:
         value: 0.1
         source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: all 11 Fisher-vector products of an iteration on one 10% draw of the batch; gradient, losses and line search full-batch; 1.0 only from 8725118 (2016-09-29)"

@@ -25,13 +25,23 @@ categories:
 # keeping them keeps that store resuming. The paper protocol's variants: policylab bench --tasks.
 tasks: {}
 algorithms:
+  reinforce:
+    kind: batch
+    options:
+      bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+  rwr:
+    kind: batch
+    options:
+      bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   trpo:
     kind: batch
     options:
+      bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       fvp_subsample: {value: 1.0, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   tnpg:
     kind: batch
     options:
+      bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       fvp_subsample: {value: 1.0, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   ddpg:
     kind: ddpg
