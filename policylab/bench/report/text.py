@@ -1,0 +1,62 @@
+"""How numbers and notes are written, the same in the Markdown table and on the page."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from policylab.bench import differences
+from policylab.bench.report.model import Row
+
+
+def num(v: float | None, digits: int = 1) -> str:
+    """``v`` to ``digits`` decimals with a real minus sign; ``–`` for None or NaN."""
+    if v is None or not math.isfinite(v):
+        return "–"
+    text = f"{v:.{digits}f}"
+    if float(text) == 0:
+        text = text.lstrip("-")  # no "−0.0"
+    return text.replace("-", "−")  # a real minus sign
+
+
+def ms(mean: float, std: float) -> str:
+    """``mean ± std`` to one decimal."""
+    return f"{num(mean)} ± {num(std)}"
+
+
+def short(text: str, limit: int = 60) -> str:
+    """The last line of an error text (where Python puts the exception), cut to ``limit``."""
+    line = text.strip().splitlines()[-1] if text.strip() else "no error text"
+    return line if len(line) <= limit else line[: limit - 1] + "…"
+
+
+class Notes:
+    """Numbers the named differences in the order the table first uses them (rows, then
+    algorithm columns, then stores), so that †k means the same in every output."""
+
+    def __init__(self) -> None:
+        self.order: list[differences.Difference] = []
+
+    @classmethod
+    def of(cls, rows: Sequence[Row], algos: Sequence[str]) -> Notes:
+        """The numbering of every explained cell of ``rows``, in table order."""
+        notes = cls()
+        for row in rows:
+            for a in algos:
+                for cells in row.cells:
+                    c = cells[a]
+                    if c.stats is not None and c.inside_paper is False \
+                            and c.explained is not None:
+                        notes.ref(c.explained)
+        return notes
+
+    def ref(self, d: differences.Difference) -> int:
+        if d not in self.order:
+            self.order.append(d)
+        return self.order.index(d) + 1
+
+    def counts(self, rows: Sequence[Row]) -> tuple[int, int]:
+        """(cells outside the paper's band, of them explained), over every store."""
+        cells = [cs[a] for r in rows for cs in r.cells for a in cs]
+        outside = [c for c in cells if c.inside_paper is False]
+        return len(outside), sum(c.explained is not None for c in outside)
