@@ -110,15 +110,28 @@ def _first_difference(a: Any, b: Any, path: str = "") -> str:
     return "" if a == b else f"{path}: {a!r} != {b!r}"
 
 
-@pytest.mark.parametrize("case", ["one", "compare"])
-def test_summary_and_table_are_the_recorded_bytes(case: str, tmp_path: Path) -> None:
-    out = write(case, tmp_path)
+@pytest.fixture(scope="module", params=["one", "compare"])
+def written(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+            ) -> tuple[str, Path]:
+    return request.param, write(request.param, tmp_path_factory.mktemp(request.param))
+
+
+def test_summary_and_table_are_the_recorded_bytes(written: tuple[str, Path]) -> None:
+    case, out = written
     got = (out / "summary.json").read_bytes()
     want = (DATA / case / "summary.json").read_bytes()
     if got != want:
         where = _first_difference(json.loads(got), json.loads(want))
         pytest.fail(f"summary.json differs from the recorded one at {where or 'formatting'}")
     assert (out / "table1.md").read_text() == (DATA / case / "table1.md").read_text()
+
+
+def test_the_page_escapes_what_the_store_holds(written: tuple[str, Path]) -> None:
+    """The template's autoescaping: an error text with markup in it shows as text."""
+    _, out = written
+    page = (out / "index.html").read_text()
+    assert "<the critic" not in page and "&lt;the critic&#39;s&gt; loss &amp; &#34;its&#34;" in page
+    assert "<style>" in page and "{{" not in page and "{%" not in page
 
 
 if __name__ == "__main__":  # regenerate the recorded files (on purpose)
