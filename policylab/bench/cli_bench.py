@@ -435,12 +435,3 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
           "'env-scaled' / 'other task' = another task's figure (see docs/bench.md)")
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:  # pragma: no cover - `python -m` convenience
-    from policylab.cli import main as cli_main
-
-    return cli_main(["bench", *(argv if argv is not None else sys.argv[1:])])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
