@@ -155,9 +155,12 @@ def _config(protocol: Any, task: str, algo: str, iterations: int) -> tuple[dict,
     return opts, env, full
 
 
-def measure(protocol: Any, task: str, algo: str, iterations: int) -> Row:
+def measure(protocol: Any, task: str, algo: str, iterations: int,
+            cma_generations: int = 3) -> Row:
     """Train ``algo`` for ``iterations`` iterations of the protocol's budget on ``task``
-    after one warm-up iteration (not counted), and split its CPU time."""
+    after one warm-up iteration (not counted), and split its CPU time. CMA-ES stops after
+    ``cma_generations`` generations instead (50,000 steps are dozens of its generations while
+    episodes are short, each of them seconds at N = 6,852)."""
     import policylab as pl
 
     opts, env, full = _config(protocol, task, algo, iterations)
@@ -170,9 +173,13 @@ def measure(protocol: Any, task: str, algo: str, iterations: int) -> Row:
     cma_parts: dict[str, float] = {}
     if algo == "cmaes":
         cma_parts = _instrument_cma()
+    stop = None
+    if algo == "cmaes":
+        def stop(run: Any) -> bool:
+            return run.iteration < cma_generations
     try:
         t0 = time.process_time()
-        agent = pl.train(algo, env, seed=0, config=opts, num_threads=1)
+        agent = pl.train(algo, env, seed=0, config=opts, num_threads=1, callback=stop)
         row.cpu = time.process_time() - t0
     finally:
         split.uninstall()
@@ -182,7 +189,7 @@ def measure(protocol: Any, task: str, algo: str, iterations: int) -> Row:
     row.parts = dict(split.total)
     row.parts["update"] = row.cpu - sum(v for k, v in split.total.items() if k != "update")
     if algo == "cmaes":
-        row.extra = _cma_eigh(agent, cma_parts, row)
+        row.extra = _cma_eigh(agent, cma_parts, row, int(opts.get("max_episode_steps") or 500))
     return row
 
 
@@ -192,12 +199,13 @@ _CMA_PATCH: list[tuple[Any, str, Any]] = []
 def _instrument_cma() -> dict[str, float]:
     from policylab.blackbox.cmaes import CMAES
 
-    parts = {"ask": 0.0, "tell": 0.0, "iterations": 0}
+    parts = {"ask": 0.0, "tell": 0.0, "iterations": 0, "popsize": 0}
     for name in ("ask", "tell"):
         fn = CMAES.__dict__[name]
 
         def timed(self: Any, *a: Any, _fn: Any = fn, _name: str = name, **k: Any) -> Any:
             t = time.process_time()
+            parts["popsize"] = self.popsize
             try:
                 return _fn(self, *a, **k)
             finally:
@@ -216,7 +224,7 @@ def _uninstrument_cma() -> None:
     _CMA_PATCH.clear()
 
 
-def _cma_eigh(agent: Any, parts: dict[str, float], row: Row) -> dict[str, float]:
+def _cma_eigh(agent: Any, parts: dict[str, float], row: Row, horizon: int) -> dict[str, float]:
     """One eigendecomposition of a dense N×N covariance like cma's (np.linalg.eigh on a
     symmetric positive-definite matrix near the identity), timed, and cma's lazy gap."""
     from policylab.blackbox.params import ParamView
@@ -236,15 +244,24 @@ def _cma_eigh(agent: Any, parts: dict[str, float], row: Row) -> dict[str, float]
                                                        "CMA_diagonal": False})
     gap = float(probe.sm.lazy_update_gap)
     del probe
+    row_steps = row.steps
     its = max(int(parts["iterations"]), 1)
-    per_it = row.cpu / its
-    steps_per_it = row.steps / its
-    # steps/s with the eigendecompositions spread over their gap
-    row.cpu += row.steps / steps_per_it / gap * eigh_s
-    row.parts["update"] += row.steps / steps_per_it / gap * eigh_s
+    gen_s = (parts["ask"] + parts["tell"]) / its  # the strategy's own cost per generation
+    step_s = (row.parts["env"] + row.parts["sampling"]) / max(row.steps, 1)
+    # a run's floor: every episode its full horizon, popsize x horizon steps a generation
+    popsize = int(parts["popsize"])
+    full = popsize * horizon
+    per_gen = gen_s + eigh_s / gap + full * step_s
+    row.cpu, row.steps = per_gen, full  # steps/s at that floor
+    row.parts = {"env": full * step_s * row.parts["env"] / max(row.parts["env"]
+                                                              + row.parts["sampling"], 1e-12),
+                 "sampling": full * step_s * row.parts["sampling"] / max(
+                     row.parts["env"] + row.parts["sampling"], 1e-12),
+                 "update": gen_s + eigh_s / gap, "baseline": 0.0, "bookkeeping": 0.0}
+    row.note = "at full-length episodes (a run's floor)"
     return {"dim": n, "ask_s": parts["ask"] / its, "tell_s": parts["tell"] / its,
-            "iteration_s": per_it, "eigh_s": eigh_s, "eigh_gap": gap,
-            "steps_per_iteration": steps_per_it}
+            "eigh_s": eigh_s, "eigh_gap": gap, "popsize": popsize,
+            "measured_steps_per_generation": row_steps / its, "generations": its}
 
 
 # ---------------------------------------------------------------------------- report
@@ -266,10 +283,11 @@ def report(rows: list[Row], seeds: int, workers: int) -> None:
         by_algo[r.algo] = by_algo.get(r.algo, 0.0) + seeds * r.run_seconds
         if r.extra:
             e = r.extra
-            print(f"    cmaes N={e['dim']:.0f}: one iteration {e['iteration_s']:.1f} s "
-                  f"(ask {e['ask_s']:.1f} s, tell {e['tell_s']:.1f} s, "
-                  f"{e['steps_per_iteration']:.0f} steps); one eigh {e['eigh_s']:.1f} s every "
-                  f"{e['eigh_gap']:.1f} iterations")
+            print(f"    cmaes N={e['dim']:.0f}, popsize {e['popsize']:.0f}: a generation's ask "
+                  f"{e['ask_s']:.2f} s + tell {e['tell_s']:.2f} s; one eigh {e['eigh_s']:.1f} s "
+                  f"every {e['eigh_gap']:.1f} generations; steps/s and per run {r.note} "
+                  f"(the {e['generations']:.0f} timed generations played "
+                  f"{e['measured_steps_per_generation']:.0f} steps each)")
     cmaes = by_algo.get("cmaes", 0.0)
     print(f"projected: {_fmt_time(total)} of one core for {seeds} seed(s) of these cells "
           f"({_fmt_time(total - cmaes)} without CMA-ES, {_fmt_time(cmaes)} CMA-ES); "
@@ -319,6 +337,8 @@ def main() -> None:
                     help="comma-separated task ids (default: the basic suite)")
     ap.add_argument("--algos", default=",".join(COLUMNS), help="comma-separated columns")
     ap.add_argument("--iterations", type=int, default=2, help="timed iterations per cell")
+    ap.add_argument("--cma-generations", type=int, default=3,
+                    help="timed CMA-ES generations (its iterations are seconds each)")
     ap.add_argument("--protocol", default="paper")
     ap.add_argument("--seeds", type=int, default=5, help="runs per cell in the projection")
     ap.add_argument("--workers", type=int, default=2, help="cores the projection divides by")
@@ -329,7 +349,8 @@ def main() -> None:
     protocol = load_protocol(args.protocol)
     tasks = [t for t in args.tasks.split(",") if t]
     algos = [a for a in args.algos.split(",") if a]
-    print(f"{args.protocol} protocol, {args.iterations} timed iteration(s) per cell, one torch "
+    print(f"{args.protocol} protocol, {args.iterations} timed iteration(s) per cell "
+          f"({args.cma_generations} generations for CMA-ES), one torch "
           f"thread, CPU affinity {sorted(os.sched_getaffinity(0))}, "
           f"load average {os.getloadavg()[0]:.1f}")
     rows = []
@@ -338,7 +359,7 @@ def main() -> None:
             if not protocol.applies(__import__("policylab.bench.suites", fromlist=["x"])
                                     .task_info(task).category, algo):
                 continue
-            row = measure(protocol, task, algo, args.iterations)
+            row = measure(protocol, task, algo, args.iterations, args.cma_generations)
             rows.append(row)
             print(f"  {task} {algo}: {row.sps:.0f} steps/s ({row.steps} steps, "
                   f"{row.cpu:.1f} CPU s)", flush=True)
