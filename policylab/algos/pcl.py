@@ -45,9 +45,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from policylab.algos.acer import SegmentReplay
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data.rollout import collect_segment as rollout_segment
+from policylab.data.segment_replay import SegmentReplay
 from policylab.envs.spaces import obs_dim
 from policylab.nn import ActorCritic
 from policylab.nn.heads import DiagGaussian

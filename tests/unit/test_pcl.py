@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from policylab.algos.acer import SegmentReplay
 from policylab.algos.pcl import (
     find_lambda,
     kl_to_uniform,
@@ -17,6 +16,7 @@ from policylab.algos.pcl import (
     pcl_losses,
     window_masks,
 )
+from policylab.data.segment_replay import SegmentReplay
 from policylab.tabular import TabularMDP, soft_value_iteration
 
 S, A, END = 6, 2, 5  # states 0..4 live, 5 absorbing
