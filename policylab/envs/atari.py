@@ -289,8 +289,12 @@ def make_atari_env(env_id: str, *, repeat_action_probability: float | None = Non
                     max_num_frames_per_episode=frames)
     if opts["fire_reset"] and "FIRE" in base.unwrapped.get_action_meanings():
         base = FireReset(base)
-    env: gym.Env = AtariPreprocessing(base, noop_max=opts["noop_max"],
-                                      frame_skip=opts["frame_skip"],
-                                      screen_size=opts["screen_size"],
-                                      terminal_on_life_loss=False, grayscale_obs=True)
+    try:
+        env: gym.Env = AtariPreprocessing(base, noop_max=opts["noop_max"],
+                                          frame_skip=opts["frame_skip"],
+                                          screen_size=opts["screen_size"],
+                                          terminal_on_life_loss=False, grayscale_obs=True)
+    except gym.error.DependencyNotInstalled:
+        raise EnvError("Gymnasium's AtariPreprocessing needs OpenCV, which is not installed; "
+                       f"{_INSTALL}, or use make_vec (ale-py's vector env needs none)") from None
     return FrameStackObservation(env, opts["stack"], padding_type="zero")
