@@ -51,6 +51,9 @@ class _Entry:
     algos: frozenset[str] | None
     """None: every column."""
     diff: Difference
+    fixed_by: tuple[tuple[str, Any], ...] = ()
+    """Task options that remove the difference: a cell whose runs all ran with them (the
+    ``paper`` protocol's task variants, ``ID?key=value``) is not covered by the entry."""
 
 
 def _parse(doc: Any) -> tuple[_Entry, ...]:
@@ -63,7 +66,8 @@ def _parse(doc: Any) -> tuple[_Entry, ...]:
         algos = e.get("algos", "*")
         out.append(_Entry(frozenset(e["tasks"]), None if algos == "*" else frozenset(algos),
                           Difference(str(e.get("kind", "task")), " ".join(str(e["note"]).split()),
-                                     " ".join(str(e.get("evidence", "")).split()))))
+                                     " ".join(str(e.get("evidence", "")).split())),
+                          tuple(sorted((e.get("fixed_by") or {}).items()))))
     return tuple(out)
 
 
@@ -94,7 +98,13 @@ def explain(task: str, algo: str, configs: list[dict[str, Any]],
             entries: tuple[_Entry, ...] | None = None) -> Difference | None:
     """The named difference for the cell (task, algo) whose runs have ``configs``: a task
     difference from ``differences.yaml`` first, else the protocol's, else None."""
+    from policylab.envs.options import split_options
+
     for e in task_differences() if entries is None else entries:
         if task in e.tasks and (e.algos is None or algo in e.algos):
+            if e.fixed_by and configs and all(
+                    split_options(str(c.get("env", task)))[1].get(k) == v
+                    for c in configs for k, v in e.fixed_by):
+                continue  # these runs ran the variant that removes the difference
             return e.diff
     return protocol_difference(algo, configs)

@@ -2,7 +2,10 @@
 # measured. `policylab report` marks a cell outside the paper's mean +- 2 std that one of these
 # covers as explained and prints the note under the table (policylab/bench/differences.py).
 # Each entry: tasks (ids), algos (columns; "*" for all), note (one sentence), evidence (what was
-# measured, how to redo it). Protocol differences (a smaller budget than the paper's) are found
+# measured, how to redo it), and optionally fixed_by: the task options (ID?key=value) of the
+# variant that removes the difference — runs made with them (the paper protocol runs the
+# variants the evidence supports: protocols/paper.yaml, `tasks`) are not covered by the entry;
+# runs of rllab's released tasks (the quick protocol) are. Protocol differences (a smaller budget than the paper's) are found
 # from the runs themselves and need no entry.
 differences:
   - tasks: [rllab/AcrobotSwingUp-v0, rllab/AcrobotSwingUp-LS-v0, rllab/AcrobotSwingUp-NO-v0,
@@ -15,6 +18,7 @@ differences:
       over +-50 N m it gives -1292.9 and -284.1 (the paper's code is not the released one:
       rllab's first public commit post-dates the paper, and its acrobot file keeps a
       commented-out +-3 torque control).
+    fixed_by: {max_torque: 3.0}   # the paper protocol runs this variant (protocols/paper.yaml, tasks)
     evidence: >-
       benchmarks/random_scale.py (results: benchmarks/results/duan2016/random_scale.md): 32 copies, 2 horizons, seed 0, actions uniform or Gaussian of
       scale 1, 2, 3, 5 or 50 N m with rescale_actions=False; Gaussian sigma 2 gives -1893.5 and
@@ -29,6 +33,7 @@ differences:
       paper's code most likely reset consistently: a uniform random policy scores 64.0 / 75.0 (rllab / consistent) against the
       paper's 77.1 on Balancing, 62.4 / 74.4 against 77.1 with LS, 78.8 / 101.8 against 101.4
       with NO and 58.8 / 70.2 against 76.3 with SI.
+    fixed_by: {reset_mode: consistent}   # the paper protocol runs this variant
     evidence: >-
       benchmarks/random_scale.py --tasks rllab/CartPoleBalancing-v0,rllab/CartPoleBalancing-LS-v0,
       rllab/CartPoleBalancing-NO-v0,rllab/CartPoleBalancing-SI-v0 --dists uniform --scales 10

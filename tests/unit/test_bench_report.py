@@ -295,3 +295,19 @@ def test_differences_data_and_bad_file() -> None:
     assert dif.explain(MC, "random", [{"protocol": "quick"}]) is None
     with pytest.raises(PolicylabError, match="needs 'tasks' and 'note'"):
         dif._parse({"differences": [{"tasks": [CP]}]})
+
+
+def test_a_difference_the_run_s_task_variant_removes_does_not_explain_it() -> None:
+    """The reset entry explains Random on rllab's released cart-pole (the quick protocol) but not
+    runs of the consistent reset (the paper protocol's variant)."""
+    from policylab.bench import differences as dif
+
+    cp = "rllab/CartPoleBalancing-v0"
+    released = [{"protocol": "quick", "env": cp}]
+    variant = [{"protocol": "paper", "env": cp + "?reset_mode=consistent"}]
+    assert "reset" in dif.explain(cp, "random", released).note
+    assert dif.explain(cp, "random", variant) is None
+    acro = "rllab/AcrobotSwingUp-v0"
+    assert dif.explain(acro, "random", [{"protocol": "paper", "env": acro + "?max_torque=3.0"}]) \
+        is None
+    assert dif.explain(acro, "random", [{"protocol": "paper", "env": acro + "?max_torque=50.0"}])
