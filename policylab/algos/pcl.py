@@ -50,7 +50,7 @@ from policylab.data.rollout import collect_segment as rollout_segment
 from policylab.data.segment_replay import SegmentReplay
 from policylab.envs.spaces import obs_dim
 from policylab.nn import ActorCritic
-from policylab.nn.heads import DiagGaussian
+from policylab.nn.bounded import BoundedActorCritic
 from policylab.nn.mlp import ACTIVATIONS
 from policylab.nn.qnets import polyak
 from policylab.registry import register
@@ -372,22 +372,6 @@ def collect_segment(run: Run, policy: ActorCritic, obs: np.ndarray, T: int
     """T steps of every copy with π; returns the segment and the next obs."""
     s, obs = rollout_segment(run.env, obs, T, lambda x: (policy.act_logp(x)[0], None))
     return Segment(s.obs, s.act, s.rew, s.terminated, s.truncated, s.final_obs), obs
-
-
-class BoundedActorCritic(ActorCritic):
-    """:class:`ActorCritic` whose Gaussian mean is tanh(·) of the head's output (Box only)."""
-
-    def dist(self, obs: Tensor) -> DiagGaussian:
-        d = super().dist(obs)
-        return DiagGaussian(torch.tanh(d.mean), d.log_std)
-
-    def act_logp(self, obs: Tensor) -> tuple[Tensor, Tensor, None]:
-        """No-grad (action, log π(a|s), None) through :meth:`dist` (ActorCritic's NumPy fast
-        path would skip the tanh)."""
-        with torch.no_grad():
-            d = self.dist(obs)
-            action = d.sample()
-            return action, d.log_prob(action), None
 
 
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:

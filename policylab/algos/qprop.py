@@ -59,13 +59,13 @@ import torch
 from torch import Tensor
 
 from policylab.algos import trpo
-from policylab.algos.pcl import BoundedActorCritic
 from policylab.config import in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, explained_variance, normalize
 from policylab.data.replay import ReplayBuffer
 from policylab.envs.spaces import obs_dim
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
+from policylab.nn.bounded import BoundedActorCritic
 from policylab.nn.qnets import EnsembleQ, polyak
 from policylab.registry import register
 

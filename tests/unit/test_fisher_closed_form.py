@@ -53,7 +53,7 @@ def test_unsupported_policies_fall_back_or_say_why() -> None:
     assert closed_form_fvp(pol, obs, params[:-1], 0.1) is None  # another parameter layout
     assert choose_fvp("autograd", pol, obs, params, 0.1) is None
     # a subclass that reshapes the distribution (PCL's tanh-bounded mean): not the plain MLP's
-    from policylab.algos.pcl import BoundedActorCritic
+    from policylab.nn.bounded import BoundedActorCritic
 
     bounded = BoundedActorCritic(OBS, SPACES["box"], hidden=(16, 8), activation="tanh").double()
     assert closed_form_fvp(bounded, obs, bounded.actor_parameters(), 0.1) is None
