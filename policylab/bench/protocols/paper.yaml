@@ -117,7 +117,9 @@ algorithms:
   tnpg:
     kind: batch
     # TNPG's step is already the full natural step, taken unconditionally (as rllab 450f0f7:
-    # the one trial is always kept; later rllab rejects it when the loss does not improve)
+    # the one trial is always kept; later rllab rejects it when the loss does not improve).
+    # Its length: rllab's sqrt(2δ / sᵀ(F+λI)s) equals ours, sqrt(2δ / gᵀs): conjugate gradient
+    # from s₀ = 0 leaves its residual g − (F+λI)s orthogonal to s, so sᵀ(F+λI)s = gᵀs.
     options:
       bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
       fvp_subsample:
