@@ -6,7 +6,8 @@ The deterministic policy gradient theorem, off-policy form (states from a behavi
     ∇_θ J_β(μ_θ) ≈ E_{s~ρ^β}[ ∇_θ μ_θ(s) ∇_a Q^μ(s, a)|_{a=μ_θ(s)} ]
 
 needs no importance sampling over actions. A linear actor μ_θ(s) = Θᵀφ(s) over tile-coded
-features φ(s) (``linear_q``'s tile coder) and the compatible critic
+features φ(s) (:class:`policylab.nn.tiles.TileCoder`, shared with ``linear_q``) and the
+compatible critic
 
     Q^w(s, a) = (a − μ_θ(s))ᵀ ∇_θ μ_θ(s)ᵀ w + V^v(s),    V^v(s) = vᵀφ(s)
 
@@ -30,15 +31,15 @@ by ``num_tilings`` (each φ has that many ones). Box actions, bounded Box observ
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from policylab.algos.linear_q import TileCodedQ
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.explore import make_noise
+from policylab.nn.tiles import TileCoder
 from policylab.registry import register
 
 if TYPE_CHECKING:
@@ -98,8 +99,8 @@ class LinearDPG(nn.Module):
     def __init__(self, low: np.ndarray, high: np.ndarray, act_dim: int, num_tilings: int,
                  tiles_per_dim: int) -> None:
         super().__init__()
-        self.coder = TileCodedQ(low, high, 0, num_tilings, tiles_per_dim)  # features only
-        F = self.coder.T * self.coder.per_tiling
+        self.coder = TileCoder(low, high, num_tilings, tiles_per_dim, who="copdac_q")
+        F = self.coder.num_features
         for name, shape in (("theta", (F, act_dim)), ("w", (F, act_dim)), ("v", (F,)),
                             ("u", (F, act_dim))):
             self.register_buffer(name, torch.zeros(*shape, dtype=torch.float64))
@@ -107,6 +108,12 @@ class LinearDPG(nn.Module):
     def tiles(self, obs: np.ndarray) -> np.ndarray:
         """Active feature indices, (B, T)."""
         return self.coder.tiles(obs)
+
+    def load_state_dict(self, state_dict: Any, *args: Any, **kwargs: Any) -> Any:
+        # agents saved while the tile coder was linear_q's Q-module kept its empty (0, F)
+        # weights as "coder.w"; they hold nothing, so they are dropped and those agents load
+        state_dict = {k: v for k, v in state_dict.items() if k != "coder.w"}
+        return super().load_state_dict(state_dict, *args, **kwargs)
 
     def mu(self, tiles: np.ndarray) -> np.ndarray:
         """μ_θ(s) = Σ_t Θ[tile_t], (B, d)."""

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.errors import EnvError
+from policylab.nn.tiles import TileCoder
 from policylab.registry import register
 
 if TYPE_CHECKING:
@@ -65,33 +65,21 @@ class Config(BaseConfig):
 
 # ----------------------------------------------------------------------------- features
 class TileCodedQ(nn.Module):
-    """Q(s, a) = wᵀψ(s, a) over tile-coded features. Shapes: w (A, num_tilings · (k+1)^d).
-
-    Tiling t shifts the grid by t/num_tilings of a tile along every dimension (k + 1 tiles per
-    dimension cover the shift). ``tiles(obs (B, d)) -> (B, num_tilings)`` active feature indices.
+    """Q(s, a) = wᵀψ(s, a) over tile-coded features (:class:`policylab.nn.tiles.TileCoder`).
+    Shapes: w (A, num_tilings · (k+1)^d). ``tiles(obs (B, d)) -> (B, num_tilings)`` active
+    feature indices.
     """
 
     def __init__(self, low: np.ndarray, high: np.ndarray, n_actions: int, num_tilings: int,
                  tiles_per_dim: int) -> None:
         super().__init__()
-        low, high = np.asarray(low, np.float64).ravel(), np.asarray(high, np.float64).ravel()
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            raise EnvError("linear_q tile-codes the observation box, so it needs finite "
-                           "observation bounds; wrap the environment to clip observations.")
-        self.low, self.width = low, (high - low) / tiles_per_dim
-        self.T, self.k1, self.d = num_tilings, tiles_per_dim + 1, low.size
-        self.offsets = np.arange(num_tilings)[:, None] / num_tilings  # (T, 1) in tile units
-        self.strides = self.k1 ** np.arange(self.d)  # (d,)
-        self.per_tiling = self.k1 ** self.d
-        self.register_buffer("w", torch.zeros(n_actions, num_tilings * self.per_tiling,
+        self.coder = TileCoder(low, high, num_tilings, tiles_per_dim, who="linear_q")
+        self.register_buffer("w", torch.zeros(n_actions, self.coder.num_features,
                                               dtype=torch.float64))
 
     def tiles(self, obs: np.ndarray) -> np.ndarray:
         """Active feature index of every tiling, ``(B, T)`` int64."""
-        x = (np.asarray(obs, np.float64) - self.low) / self.width  # (B, d) in tile units
-        idx = np.floor(x[:, None, :] + self.offsets[None]).astype(np.int64)  # (B, T, d)
-        idx = np.clip(idx, 0, self.k1 - 1)
-        return (idx @ self.strides) + np.arange(self.T) * self.per_tiling
+        return self.coder.tiles(obs)
 
     def q_values(self, tiles: np.ndarray) -> np.ndarray:
         """Q(s, ·) = Σ_t w[·, tile_t(s)], ``(B, A)``."""

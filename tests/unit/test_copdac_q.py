@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from policylab.algos.copdac_q import LinearDPG, action_gradient, compatible_q, copdac_step
 
@@ -62,3 +63,22 @@ def test_td_error_by_hand():
                         0.0, 0.0, 0.0, 0.0, False)
     # Q = (0.7 − 0.2)·2 + 1 = 2;  δ = 0.5 + 0.9·1 − 2 = −0.6
     assert delta[0] == pytest.approx(-0.6)
+
+
+def test_shares_linear_q_tile_coder_and_loads_agents_saved_before_it_moved():
+    """φ is linear_q's ψ (one shared TileCoder); a state dict with the (0, F) "coder.w" that
+    agents saved before kept still loads."""
+    from policylab.algos.linear_q import TileCodedQ
+
+    low, high = np.array([-1.2, -0.07]), np.array([0.6, 0.07])
+    net = LinearDPG(low, high, 1, num_tilings=4, tiles_per_dim=5)
+    q = TileCodedQ(low, high, 3, num_tilings=4, tiles_per_dim=5)
+    obs = np.random.default_rng(0).uniform(low, high, size=(16, 2))
+    np.testing.assert_array_equal(net.tiles(obs), q.tiles(obs))
+    assert q.w.shape == (3, net.coder.num_features) == (3, 4 * 6 ** 2)
+    old = {**net.state_dict(), "coder.w": torch.zeros(0, net.coder.num_features)}
+    old["theta"] = torch.ones_like(old["theta"])
+    net.load_state_dict(old)
+    assert float(net.theta.sum()) == net.theta.numel()
+    with pytest.raises(RuntimeError, match="Unexpected key"):
+        net.load_state_dict({**old, "other": torch.zeros(1)})
