@@ -199,6 +199,10 @@ def cmd_status(path: str, sweep: str | None) -> int:
 
     with Store.open(path) as st:
         sweeps = [sweep] if sweep else st.sweeps()
+        drv = st.driver()
+        if drv is not None:
+            state = "stopped, its lease is stale" if drv.stale() else "alive"
+            print(f"driver: {drv.describe()} — {state}")
         if not sweeps:
             print(f"{path}: no sweeps yet")
             return 0
@@ -352,6 +356,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     tasks = _tasks(s)
     if not args.store:
         raise ConfigError("no results store given; add --store results.db.")
+    from policylab.bench.store import Store
+
+    Store.check_path(args.store)  # a directory: one sentence, before the plan is printed
     plan_kw = dict(iterations=s["iterations"], batch_size=s["batch_size"])
     plan, notes = runner.plan_runs([t.id for t in tasks], algos, seeds, protocol,
                                    options=s["options"], **plan_kw)
@@ -373,6 +380,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     run_kw = dict(backend=args.backend, workers=args.workers, retries=args.retries,
                   ray_address=args.ray_address, progress=args.progress, log=say)
     try:
+        store.acquire_driver(command)  # held through tuning and the sweep; close() releases it
         if s["grid"]:
             chosen = runner.tune(store, s["sweep"], tasks, algos, s["grid"], seeds, protocol,
                                  command=command, **plan_kw, **run_kw)

@@ -12,10 +12,13 @@ to ``retries`` more attempts, and hands the rest to a backend:
 - ``ray``: each run a Ray task (``num_cpus=1``, ``max_retries`` when a worker dies), results
   collected with ``ray.wait`` as they finish.
 
-Only the driver writes the store. Each run trains with ``pl.train(..., run_dir=...)`` in its own
-directory beside the store and checkpoints every few iterations, so a run cut short (driver or
-worker killed, Ctrl-C) continues from its last checkpoint with the same numbers as an
-uninterrupted run.
+Only the driver writes the store, and one driver at a time: :func:`run_sweep` holds the store's
+driver lease (:class:`~policylab.bench.store.DriverLease`, renewed by a heartbeat), so a second
+driver on the same store is refused with a sentence naming the live one, while a driver that
+was killed leaves a stale lease that the next one takes over (re-queueing its runs). Each run
+trains with ``pl.train(..., run_dir=...)`` in its own directory beside the store and
+checkpoints every few iterations, so a run cut short (driver or worker killed, Ctrl-C)
+continues from its last checkpoint with the same numbers as an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from policylab.bench.store import IterRecord, Store, config_hash
+from policylab.bench.store import DriverLease, IterRecord, LeaseLost, Store, config_hash
 from policylab.bench.suites import Task, task_info
 from policylab.errors import ConfigError, PolicylabError
 
@@ -343,13 +346,22 @@ class LocalBackend:
 
     def _start(self) -> tuple[Any, Any]:
         import threading
+        import warnings
 
-        fork = sys.platform.startswith("linux") and threading.active_count() == 1
+        from policylab.bench.store import HEARTBEAT_THREAD
+
+        # the store lease's heartbeat is the one other thread that may run: it holds a lock
+        # around fork, so a forked worker never inherits it mid-way through SQLite
+        others = [t for t in threading.enumerate()
+                  if t is not threading.current_thread() and t.name != HEARTBEAT_THREAD]
+        fork = sys.platform.startswith("linux") and not others
         ctx = self._mp.get_context("fork" if fork else "spawn")
         parent_conn, child_conn = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, args=(child_conn, os.getpid()),
-                                 daemon=True, name="policylab-bench-worker")
-        proc.start()
+                           daemon=True, name="policylab-bench-worker")
+        with warnings.catch_warnings():  # Python >= 3.12 warns of any thread at fork
+            warnings.simplefilter("ignore", DeprecationWarning)
+            proc.start()
         child_conn.close()
         return proc, parent_conn
 
@@ -545,14 +557,27 @@ def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: 
     """Run the plan's unfinished runs on ``backend``; return the counts (see module docstring).
 
     A run is attempted at most ``1 + retries`` times over all invocations; a Ctrl-C (or
-    SIGTERM) stops the workers, puts their runs back to ``pending`` and returns.
+    SIGTERM) stops the workers, puts their runs back to ``pending`` and returns. The sweep
+    holds the store's driver lease throughout: :class:`~policylab.bench.store.StoreBusy` when
+    another live driver holds it, :class:`~policylab.bench.store.LeaseLost` (workers stopped,
+    runs left to the driver that took over) if it is taken over meanwhile.
     """
-    say = log or (lambda s: None)
     t0 = time.perf_counter()
+    with store.acquire_driver(command) as lease:  # one driver per store: see DriverLease
+        return _run_sweep(store, lease, sweep, plan, backend=backend, workers=workers,
+                          retries=retries, ray_address=ray_address, progress=progress,
+                          command=command, say=log or (lambda s: None), t0=t0)
+
+
+def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[PlannedRun], *,
+               backend: str, workers: int | None, retries: int, ray_address: str | None,
+               progress: bool, command: str | None, say: Callable[[str], None],
+               t0: float) -> SweepResult:
     store.add_sweep(sweep, command)
     stale = store.requeue_stale(sweep)
     if stale:
-        say(f"re-queued {stale} run(s) a stopped driver left running")
+        who = f" ({lease.previous.describe()})" if lease.previous is not None else ""
+        say(f"re-queued {stale} run(s) that a stopped driver{who} left running")
     ids: list[tuple[int, PlannedRun]] = []
     for r in plan:
         ids.append((store.add_run(sweep, r.task, r.algo, r.seed, r.config), r))
@@ -584,8 +609,12 @@ def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: 
         raise KeyboardInterrupt
 
     old_term = signal.signal(signal.SIGTERM, on_term) if _main_thread() else None
+    lost = False
     try:
         while queue or running:
+            if lease.lost.is_set():
+                lost = True
+                raise lease.lost_error()
             while queue and pool.free > 0:
                 run_id = queue.popleft()
                 r = by_id[run_id]
@@ -621,6 +650,9 @@ def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: 
             display.update(res.done, len(running), res.failed, len(queue), steps_done)
     except KeyboardInterrupt:
         res.interrupted = True
+    except LeaseLost:  # another driver owns the runs now: stop without touching them
+        lost = True
+        raise
     finally:
         # a second Ctrl-C / SIGTERM (e.g. `timeout` forwarding one) must not cut the cleanup
         old_int = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
@@ -629,7 +661,7 @@ def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: 
         try:
             display.close()
             pool.shutdown()
-            if res.interrupted:
+            if res.interrupted and not lost:
                 store.requeue_stale(sweep)
         finally:
             if old_int is not None:

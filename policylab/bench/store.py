@@ -9,11 +9,15 @@ Tables (schema version :data:`SCHEMA_VERSION`, documented in ``docs/bench.md``):
   recorded; readers recompute it and the pooled mean from ``iterations``), the
   final deterministic evaluation, steps, wall time, start / end (UNIX seconds), host, versions
   (JSON) and the git commit;
-- ``iterations(run_id, iteration, timesteps, return_sum, episodes, return_mean, wall_time)``.
+- ``iterations(run_id, iteration, timesteps, return_sum, episodes, return_mean, wall_time)``;
+- ``driver``: at most one row, the lease of the driver that writes the store now (host, pid,
+  since when, its latest heartbeat).
 
-Only the sweep driver writes; workers hand their results back to it. :meth:`Store.record_result`
-replaces a run's iterations and its result in one transaction, so a run recorded twice (a
-resumed sweep) never leaves duplicate rows.
+Only the sweep driver writes; workers hand their results back to it. One driver at a time:
+:meth:`Store.acquire_driver` takes the store's lease, a thread renews it every few seconds, and
+a second driver is refused with one sentence naming the live one (see :class:`DriverLease`).
+:meth:`Store.record_result` replaces a run's iterations and its result in one transaction, so a
+run recorded twice (a resumed sweep) never leaves duplicate rows.
 """
 
 from __future__ import annotations
@@ -22,9 +26,12 @@ import functools
 import hashlib
 import json
 import math
+import os
 import socket
 import sqlite3
+import threading
 import time
+import uuid
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,8 +39,8 @@ from typing import Any
 
 from policylab.errors import PolicylabError
 
-__all__ = ["SCHEMA_VERSION", "STATUSES", "IterRecord", "RunRecord", "Store", "config_hash",
-           "paper_metric", "pooled_metric"]
+__all__ = ["SCHEMA_VERSION", "STATUSES", "DriverInfo", "DriverLease", "IterRecord", "LeaseLost",
+           "RunRecord", "Store", "StoreBusy", "config_hash", "paper_metric", "pooled_metric"]
 
 SCHEMA_VERSION = 1
 FORMAT = "policylab-bench"
@@ -51,6 +58,26 @@ CREATE TABLE IF NOT EXISTS choices (
     PRIMARY KEY (sweep, grp, algo)
 );
 """
+
+# Added within version 1 (opened stores get it when missing): the lease of the one driver.
+_DRIVER = """
+CREATE TABLE IF NOT EXISTS driver (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    token TEXT NOT NULL,
+    host TEXT NOT NULL,
+    boot TEXT,
+    pid INTEGER NOT NULL,
+    started REAL NOT NULL,
+    heartbeat REAL NOT NULL,
+    interval REAL NOT NULL,
+    command TEXT
+);
+"""
+
+HEARTBEAT_S = 5.0
+"""Seconds between a driver's heartbeats."""
+STALE_BEATS = 6
+"""A lease whose heartbeat is older than this many beats belongs to a stopped driver."""
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -93,7 +120,7 @@ CREATE TABLE iterations (
     wall_time REAL,
     PRIMARY KEY (run_id, iteration)
 );
-""" + _CHOICES
+""" + _CHOICES + _DRIVER
 
 
 
@@ -246,6 +273,251 @@ def _none_if_nan(v: float | None) -> float | None:
     return None if math.isnan(v) else v
 
 
+class StoreBusy(PolicylabError):
+    """Another driver, alive, holds the store's lease."""
+
+
+class LeaseLost(PolicylabError):
+    """This driver's lease went to another driver (its heartbeat went stale, e.g. while the
+    process was paused); it must stop writing."""
+
+
+class StoreDamaged(PolicylabError):
+    """An SQLite results store whose file is truncated or corrupt."""
+
+
+def _boot_id() -> str | None:
+    """This boot of this machine (Linux), so that a pid is only trusted on the machine and boot
+    it was recorded on."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip() or None
+    except OSError:
+        return None
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine exists and is not a zombie."""
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: it exists
+        return True
+    except OSError:
+        return False
+    try:  # a killed child its parent has not reaped yet is gone for our purpose
+        stat = Path(f"/proc/{int(pid)}/stat").read_text()
+        return stat.rpartition(")")[2].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _when(t: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t))
+
+
+@dataclass(frozen=True)
+class DriverInfo:
+    """The store's lease as recorded: which driver holds it, since when, its latest beat."""
+
+    host: str
+    pid: int
+    started: float
+    heartbeat: float
+    interval: float
+    command: str | None = None
+    boot: str | None = None
+    token: str = ""
+
+    def age(self, now: float | None = None) -> float:
+        """Seconds since the latest heartbeat."""
+        return max(0.0, (time.time() if now is None else now) - self.heartbeat)
+
+    def stale(self, now: float | None = None) -> bool:
+        """True when the driver is gone: its process no longer exists (known only on its own
+        machine and boot), or it missed :data:`STALE_BEATS` heartbeats in a row."""
+        if (self.host == socket.gethostname() and self.boot is not None
+                and self.boot == _boot_id()):
+            if not _pid_alive(self.pid):
+                return True
+            if self.pid == os.getpid() and self.token not in _HELD:
+                return True  # this process's own lease, left by a hold cut short (Ctrl-C)
+        return self.age(now) > STALE_BEATS * self.interval
+
+    def describe(self) -> str:
+        """``pid 123 on host h, driving since <UTC time>, last heartbeat 2 s ago``."""
+        return (f"pid {self.pid} on host {self.host}, driving since {_when(self.started)}, "
+                f"last heartbeat {self.age():.0f} s ago")
+
+
+def _read_driver(conn: sqlite3.Connection) -> DriverInfo | None:
+    row = conn.execute("SELECT host, pid, started, heartbeat, interval, command, boot, token "
+                       "FROM driver WHERE id = 1").fetchone()
+    if row is None:
+        return None
+    host, pid, started, beat, interval, command, boot, token = row
+    return DriverInfo(str(host), int(pid), float(started), float(beat), float(interval),
+                      command, boot, str(token))
+
+
+_HELD: set[str] = set()
+"""The tokens of the leases this process holds now."""
+
+_BEAT_LOCK = threading.Lock()
+"""Held by a heartbeat while it is inside SQLite, and around ``fork`` (below), so that a worker
+forked by the driver never inherits a connection or a lock mid-use."""
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_BEAT_LOCK.acquire, after_in_parent=_BEAT_LOCK.release,
+                        after_in_child=_BEAT_LOCK.release)
+
+HEARTBEAT_THREAD = "policylab-store-heartbeat"
+"""The name of the lease's heartbeat thread (fork-safe: see ``_BEAT_LOCK``)."""
+
+
+class DriverLease:
+    """The lease of the one driver that writes a store: a row in its ``driver`` table that a
+    daemon thread renews every ``interval`` seconds through its own connection.
+
+    A driver is refused the store while another driver's lease is live; a lease is taken over
+    when its holder is gone (:meth:`DriverInfo.stale`). If this driver's lease is taken over (it
+    was paused longer than the stale limit), :attr:`lost` is set and the store's writes raise
+    :class:`LeaseLost` rather than write beside the new driver. One driver, not several
+    cooperating ones: a driver's backend already spreads its runs over every core or Ray node,
+    two drivers on one machine would each claim all its cores, and SQLite's locks are not to be
+    trusted on the network file systems several machines would share a store through.
+    """
+
+    def __init__(self, path: Path, info: DriverInfo, previous: DriverInfo | None,
+                 on_exit: Any = None) -> None:
+        self.path = path
+        self._on_exit = on_exit
+        self.info = info
+        self.previous = previous
+        """The stale lease this one replaced (a killed driver's), if any."""
+        self.lost = threading.Event()
+        self._stop = threading.Event()
+        _HELD.add(info.token)
+        self._thread = threading.Thread(target=self._beat, name=HEARTBEAT_THREAD, daemon=True)
+        self._thread.start()
+
+    @property
+    def token(self) -> str:
+        return self.info.token
+
+    def __enter__(self) -> DriverLease:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._on_exit is not None:
+            self._on_exit()
+
+    def _beat(self) -> None:
+        conn = None
+        try:
+            while not self._stop.wait(self.info.interval):
+                try:
+                    with _BEAT_LOCK:
+                        if conn is None:
+                            conn = sqlite3.connect(str(self.path), timeout=self.info.interval,
+                                                   isolation_level=None)
+                        cur = conn.execute("UPDATE driver SET heartbeat = ? WHERE id = 1 AND "
+                                           "token = ?", (time.time(), self.token))
+                    if cur.rowcount == 0:
+                        self.lost.set()
+                        return
+                except sqlite3.Error:  # busy or briefly unreadable: the next beat tries again
+                    continue
+        finally:
+            if conn is not None:
+                with _BEAT_LOCK:
+                    conn.close()
+
+    def release(self, conn: sqlite3.Connection | None) -> None:
+        """Stop the heartbeat and delete the lease (if it is still ours)."""
+        _HELD.discard(self.token)
+        self._stop.set()
+        self._thread.join(timeout=max(5.0, 2 * self.info.interval))
+        if conn is not None and not self.lost.is_set():
+            try:
+                conn.execute("DELETE FROM driver WHERE id = 1 AND token = ?", (self.token,))
+            except sqlite3.Error:  # it goes stale by itself
+                pass
+
+    def lost_error(self, conn: sqlite3.Connection | None = None) -> LeaseLost:
+        now = _read_driver(conn) if conn is not None else None
+        who = f" ({now.describe()})" if now is not None and now.token != self.token else ""
+        return LeaseLost(
+            f"this driver lost the lease of {str(self.path)!r}: its heartbeat stopped for over "
+            f"{STALE_BEATS * self.info.interval:.0f} s (was the process paused?) and another "
+            f"driver{who} took the store over and re-queued its runs; this one stopped writing, "
+            "so watch the sweep with `policylab bench --status` or rerun once that driver ends."
+        )
+
+
+_DAMAGED_HINT = ("it is left as it is: restore it from a copy (or salvage it with sqlite3's "
+                 "`.recover`), or pass a new --store")
+
+
+def _damaged(p: Path, why: str) -> StoreDamaged:
+    why = " ".join(why.split())  # one line, whatever SQLite said
+    return StoreDamaged(f"{str(p)!r} is a damaged policylab results store ({why}); "
+                        f"{_DAMAGED_HINT}.")
+
+
+def _is_damage(e: sqlite3.DatabaseError) -> bool:
+    text = str(e).lower()
+    return any(w in text for w in ("malformed", "not a database", "disk i/o", "corrupt"))
+
+
+def _sqlite_header(p: Path) -> tuple[int, bytes]:
+    """The file's size and its first 100 bytes (SQLite's header), or a sentence why not."""
+    try:
+        with open(p, "rb") as f:
+            return os.fstat(f.fileno()).st_size, f.read(100)
+    except OSError as e:
+        raise PolicylabError(f"cannot read the results store {str(p)!r} ({e.strerror}); check "
+                             "its permissions or pass another --store.") from None
+
+
+def _truncated(p: Path, size: int, header: bytes) -> str | None:
+    """Why the SQLite file is shorter than its header says (None when it is not, or when a
+    live write-ahead log or journal means the main file alone need not be complete)."""
+    if len(header) < 100:
+        return f"the file is {size} bytes, shorter than SQLite's 100-byte header"
+    for suffix in ("-wal", "-journal"):
+        side = p.with_name(p.name + suffix)
+        try:
+            if side.stat().st_size > 0:
+                return None
+        except OSError:
+            pass
+    page = int.from_bytes(header[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(header[28:32], "big")
+    if header[24:28] != header[92:96] or pages == 0:  # the in-header size is not valid
+        return None
+    if size < pages * page:
+        return (f"the file is {size:,} bytes but its header says {pages * page:,}: it was cut "
+                "short")
+    return None
+
+
+def _reads(method: Any) -> Any:
+    """A store method whose SQLite "malformed" errors become one :class:`StoreDamaged`
+    sentence (a damage that opening could not see, e.g. behind a live write-ahead log)."""
+
+    @functools.wraps(method)
+    def wrapper(self: Store, *args: Any, **kw: Any) -> Any:
+        try:
+            return method(self, *args, **kw)
+        except sqlite3.DatabaseError as e:
+            if _is_damage(e):
+                raise _damaged(self.path, f"SQLite says: {e}") from None
+            raise
+
+    return wrapper
+
+
 class Store:
     """A results store file. Open one with :meth:`open` (existing) or :meth:`create` (new or
     existing); both give one-sentence :class:`PolicylabError` for a foreign file."""
@@ -253,6 +525,8 @@ class Store:
     def __init__(self, conn: sqlite3.Connection, path: Path) -> None:
         self._conn = conn
         self.path = path
+        self._lease: DriverLease | None = None
+        self._lease_depth = 0
 
     # ------------------------------------------------------------------ opening
     @staticmethod
@@ -261,26 +535,56 @@ class Store:
         conn.execute("PRAGMA foreign_keys = ON")
         return conn
 
+    @staticmethod
+    def check_path(path: str | Path) -> None:
+        """One sentence (:class:`PolicylabError`) when ``path`` cannot be a store file: a
+        directory, or something other than a regular file. A missing path is fine."""
+        p = Path(path)
+        if p.is_dir():
+            raise PolicylabError(
+                f"{str(p)!r} is a directory, not a results store file; pass a file path such "
+                f"as {str(p / 'results.db')!r}.")
+        if p.exists() and not p.is_file():
+            raise PolicylabError(f"{str(p)!r} is not a regular file, so it cannot be a results "
+                                 "store; pass a file path such as results.db.")
+
     @classmethod
     def open(cls, path: str | Path) -> Store:
-        """Open an existing store; a missing file, a file that is not a store or a store of
-        another schema version gives one sentence."""
+        """Open an existing store; a missing file, a directory, a file that is not a store, a
+        damaged (e.g. truncated) store or a store of another schema version gives one sentence.
+        Nothing is written to a file that is not a sound store."""
         p = Path(path)
-        if not p.is_file():
+        cls.check_path(p)
+        if not p.exists():
             raise PolicylabError(
-                f"no results store at {str(p)!r}: the file does not exist; run `policylab bench "
-                f"... --store {p}` to create one."
+                f"no results store at {str(p)!r}: the file does not exist; pass the path of a "
+                "store that `policylab bench --store` wrote (check the spelling)."
             )
+        size, header = _sqlite_header(p)
+        if not header.startswith(b"SQLite format 3\x00"):
+            raise PolicylabError(
+                f"{str(p)!r} is not a policylab results store (not an SQLite database with a "
+                "meta table); pass a file written by `policylab bench --store`."
+            )
+        why = _truncated(p, size, header)
+        if why is not None:
+            raise _damaged(p, why)
         conn = None
         try:
             conn = cls._connect(p)
             rows = dict(conn.execute("SELECT key, value FROM meta").fetchall())
-        except sqlite3.DatabaseError:
+        except sqlite3.DatabaseError as e:
             if conn is not None:
                 conn.close()
+            if _is_damage(e):
+                raise _damaged(p, f"SQLite says: {e}") from None
+            if "unable to open" in str(e):
+                raise PolicylabError(f"cannot open the results store {str(p)!r} (SQLite says: "
+                                     f"{e}); check the file's and its directory's permissions."
+                                     ) from None
             raise PolicylabError(
-                f"{str(p)!r} is not a policylab results store (not an SQLite database with a "
-                "meta table); pass a file written by `policylab bench --store`."
+                f"{str(p)!r} is an SQLite database but not a policylab results store (it has "
+                "no meta table); pass a file written by `policylab bench --store`."
             ) from None
         if rows.get("format") != FORMAT:
             conn.close()
@@ -296,21 +600,65 @@ class Store:
                 f"reads version {SCHEMA_VERSION}; use the policylab that wrote it or start a new "
                 "store."
             )
+        try:  # reads every page, so a store cut off behind a live write-ahead log shows too
+            check = conn.execute("PRAGMA quick_check(1)").fetchone()
+        except sqlite3.DatabaseError as e:
+            conn.close()
+            if _is_damage(e):
+                raise _damaged(p, f"SQLite says: {e}") from None
+            raise
+        if check is None or check[0] != "ok":
+            conn.close()
+            said = " ".join(str(check[0] if check else "?")
+                            .replace("*** in database main ***", "").split())
+            raise _damaged(p, f"SQLite's integrity check says: {said}")
         try:
             conn.execute("PRAGMA journal_mode = WAL")
             conn.execute(_CHOICES)
+            conn.execute(_DRIVER)
         except sqlite3.OperationalError:  # a read-only store can still be read
             pass
         return cls(conn, p)
 
     @classmethod
     def create(cls, path: str | Path) -> Store:
-        """Create a new store at ``path`` (parents too), or open the store already there."""
+        """Create a new store at ``path`` (parents too), or open the store already there (an
+        empty file becomes a new store; anything else is opened, never overwritten)."""
         p = Path(path)
-        if p.exists():
+        cls.check_path(p)
+        if p.exists() and p.stat().st_size > 0:
             return cls.open(p)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        conn = cls._connect(p)
+        made = False
+        try:
+            parent = p.parent
+            while not parent.exists() and parent != parent.parent:
+                parent = parent.parent
+            if not parent.is_dir():  # e.g. a file where the path needs a directory
+                raise NotADirectoryError(20, os.strerror(20))
+            p.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.close(os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+                made = True
+            except FileExistsError:  # another driver created it between the checks
+                pass
+        except OSError as e:
+            note = ""
+            if not parent.is_dir():
+                note = f": {str(parent)!r} is not a directory"
+            elif isinstance(e, FileNotFoundError):
+                note = f": {str(parent)!r} does not take new files"
+            raise PolicylabError(
+                f"cannot create a results store at {str(p)!r} ({e.strerror}{note}); pass a "
+                "--store path in a directory you can write, e.g. results.db."
+            ) from None
+        try:
+            conn = cls._connect(p)
+        except sqlite3.Error as e:
+            if made:
+                p.unlink(missing_ok=True)
+            raise PolicylabError(f"cannot create a results store at {str(p)!r} (SQLite says: "
+                                 f"{e}); pass a --store path in a directory you can write."
+                                 ) from None
         try:
             conn.execute("PRAGMA journal_mode = WAL")
             conn.execute("BEGIN IMMEDIATE")
@@ -323,6 +671,15 @@ class Store:
                 conn.executemany("INSERT INTO meta (key, value) VALUES (?, ?)",
                                  [("format", FORMAT), ("schema_version", str(SCHEMA_VERSION))])
             conn.execute("COMMIT")
+        except sqlite3.DatabaseError as e:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            conn.close()
+            if made:
+                p.unlink(missing_ok=True)
+            raise PolicylabError(f"cannot create a results store at {str(p)!r} (SQLite says: "
+                                 f"{e}); pass a --store path in a directory you can write."
+                                 ) from None
         except BaseException:
             if conn.in_transaction:
                 conn.execute("ROLLBACK")
@@ -332,7 +689,11 @@ class Store:
         return cls.open(p)
 
     def close(self) -> None:
-        """Close the connection (the WAL is checkpointed into the main file)."""
+        """Release the driver lease if this store holds it, and close the connection (the WAL
+        is checkpointed into the main file)."""
+        if self._lease is not None:
+            self._lease.release(self._conn)
+            self._lease, self._lease_depth = None, 0
         if self._conn is not None:
             self._conn.close()
             self._conn = None  # type: ignore[assignment]
@@ -343,12 +704,86 @@ class Store:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
+    # ------------------------------------------------------------------ the driver lease
+    def driver(self) -> DriverInfo | None:
+        """The store's lease as recorded (its holder may be gone: see :meth:`DriverInfo.stale`),
+        None when no driver holds it."""
+        try:
+            return _read_driver(self._conn)
+        except sqlite3.OperationalError:  # a read-only store of an older version: no table
+            return None
+
+    def acquire_driver(self, command: str | None = None, *,
+                       interval: float = HEARTBEAT_S) -> DriverLease:
+        """Take the store's driver lease (a context manager that releases it), or raise
+        :class:`StoreBusy` naming the live driver that holds it. A stale lease (its driver
+        killed) is taken over; :attr:`DriverLease.previous` says whose it was. Re-entrant for
+        this Store object."""
+        if self._lease is not None:
+            if self._lease.lost.is_set():
+                raise self._lease.lost_error(self._conn)
+            self._lease_depth += 1
+            return self._lease
+        conn = self._conn
+        now = time.time()
+        info = DriverInfo(socket.gethostname(), os.getpid(), now, now, float(interval),
+                          command, _boot_id(), uuid.uuid4().hex)
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as e:
+            raise PolicylabError(f"cannot write the results store {str(self.path)!r} (SQLite "
+                                 f"says: {e}); a driver needs a store it can write.") from None
+        try:
+            held = _read_driver(conn)
+            if held is not None and not held.stale():
+                conn.execute("ROLLBACK")
+                raise StoreBusy(
+                    f"the results store {str(self.path)!r} is in use by another driver, "
+                    f"{held.describe()}; wait for it to finish (`policylab bench --status "
+                    f"{self.path}` shows its progress), stop it, or pass another --store.")
+            conn.execute(
+                "INSERT OR REPLACE INTO driver (id, token, host, boot, pid, started, heartbeat, "
+                "interval, command) VALUES (1, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (info.token, info.host, info.boot, info.pid, info.started, info.heartbeat,
+                 info.interval, command))
+            conn.execute("COMMIT")
+        except StoreBusy:
+            raise
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+        self._lease = DriverLease(self.path, info, held, on_exit=self.release_driver)
+        self._lease_depth = 1
+        return self._lease
+
+    def release_driver(self) -> None:
+        """Give one hold of the lease back; the last one deletes it."""
+        if self._lease is None:
+            return
+        self._lease_depth -= 1
+        if self._lease_depth <= 0:
+            self._lease.release(self._conn)
+            self._lease, self._lease_depth = None, 0
+
+    @property
+    def lease(self) -> DriverLease | None:
+        """The driver lease this Store holds, if any."""
+        return self._lease
+
+    @_reads
     def _tx(self, statements: Sequence[tuple[str, Sequence[Any]]]) -> list[sqlite3.Cursor]:
-        """Run ``statements`` in one immediate transaction."""
+        """Run ``statements`` in one immediate transaction; while this Store holds the driver
+        lease, only if the lease is still its own (checked inside the transaction)."""
         conn = self._conn
         out = []
         conn.execute("BEGIN IMMEDIATE")
         try:
+            if self._lease is not None:
+                row = conn.execute("SELECT token FROM driver WHERE id = 1").fetchone()
+                if row is None or row[0] != self._lease.token:
+                    self._lease.lost.set()
+                    raise self._lease.lost_error(conn)
             for sql, params in statements:
                 out.append(conn.execute(sql, params))
             conn.execute("COMMIT")
@@ -358,11 +793,13 @@ class Store:
         return out
 
     # ------------------------------------------------------------------ reading
+    @_reads
     def sweeps(self) -> list[str]:
         """Sweep names in the order they were created."""
         return [r[0] for r in self._conn.execute(
             "SELECT name FROM sweeps ORDER BY created, name").fetchall()]
 
+    @_reads
     def runs(self, sweep: str | None = None) -> list[RunRecord]:
         """Every run (of ``sweep``, or of all sweeps), in the order they were added."""
         sql = "SELECT * FROM runs"
@@ -376,6 +813,7 @@ class Store:
         sums = self._iteration_sums(None if sweep is None else sweep)
         return [self._record(r, sums.get(r["id"])) for r in rows]
 
+    @_reads
     def run(self, run_id: int) -> RunRecord:
         """One run by id."""
         cur = self._conn.execute("SELECT * FROM runs WHERE id = ?", (int(run_id),))
@@ -416,6 +854,7 @@ class Store:
             versions=json.loads(r["versions"]) if r["versions"] else {},
             git_commit=r["git_commit"])
 
+    @_reads
     def iterations(self, run_id: int) -> list[IterRecord]:
         """The per-iteration curve of one run, in iteration order."""
         rows = self._conn.execute(
@@ -424,6 +863,7 @@ class Store:
         return [IterRecord(i, t, s, n, math.nan if m is None else m,
                            math.nan if w is None else w) for i, t, s, n, m, w in rows]
 
+    @_reads
     def counts(self, sweep: str | None = None) -> dict[str, int]:
         """Runs per status (every status present, zeros included)."""
         sql = "SELECT status, COUNT(*) FROM runs"
@@ -440,6 +880,7 @@ class Store:
         self._tx([("INSERT OR IGNORE INTO sweeps (name, created, command) VALUES (?, ?, ?)",
                    (str(name), time.time(), command))])
 
+    @_reads
     def add_run(self, sweep: str, task: str, algo: str, seed: int,
                 config: Mapping[str, Any]) -> int:
         """The id of the run (sweep, task, algo, seed, config): added as ``pending`` if new,
@@ -533,6 +974,7 @@ class Store:
                    (str(sweep), str(group), str(algo), json.dumps(_plain(options), sort_keys=True),
                     _none_if_nan(score), json.dumps(_plain(detail or {}), sort_keys=True)))])
 
+    @_reads
     def choices(self, sweep: str) -> dict[tuple[str, str], dict[str, Any]]:
         """(group, algo) → chosen options of a tuning sweep."""
         rows = self._conn.execute("SELECT grp, algo, options FROM choices WHERE sweep = ?",
