@@ -30,7 +30,7 @@ test-slow: venv
 	$(PY) -m pytest -q -m slow tests/learning --durations=0; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
 lint: venv
-	$(VENV)/bin/ruff check policylab tests benchmarks
+	$(VENV)/bin/ruff check policylab tests benchmarks tools
 
 clean:
 	rm -rf $(VENV) demo runs .pytest_cache
