@@ -270,8 +270,8 @@ def check_fast_paths(edges: list[Import]) -> list[str]:
 
 def mermaid(edges: list[Import]) -> str:
     """The layer diagram: one node per layer (bottom-up), an arrow where a layer imports
-    another, labelled with the number of module pairs; arrows into core are left out (every
-    layer uses it), an upward arrow (an allowed exception) is dotted."""
+    another; arrows into core are left out (every layer uses it), an upward arrow (an allowed
+    exception) is dotted. No counts, so the diagram changes only when the layering does."""
     counts = {k: v for k, v in layer_edges(edges).items() if k[1] != "core"}
     lines = ["```mermaid", "flowchart BT"]
     for name, prefixes in LAYERS:
@@ -279,10 +279,9 @@ def mermaid(edges: list[Import]) -> str:
                           for p in prefixes)
         lines.append(f'  {name}["<b>{name}</b><br/>{shown}"]')
     order = [name for name, _ in LAYERS]
-    for (a, b), n in sorted(counts.items(), key=lambda kv: (order.index(kv[0][0]),
-                                                            order.index(kv[0][1]))):
+    for a, b in sorted(counts, key=lambda k: (order.index(k[0]), order.index(k[1]))):
         arrow = "-.->" if order.index(b) > order.index(a) else "-->"
-        lines.append(f"  {a} {arrow}|{n}| {b}")
+        lines.append(f"  {a} {arrow} {b}")
     lines.append("```")
     return "\n".join(lines)
 
