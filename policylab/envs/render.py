@@ -11,7 +11,9 @@ single Gymnasium env, ``"human"`` (the same frame in a pygame window, where a di
   OSMesa, where no display is set).
 
 Nothing here runs unless a render mode was asked for: stepping costs the same as before, and
-pygame is imported only when a frame is drawn.
+pygame is imported only when a frame is drawn. The one exception is :func:`pick_gl_backend`,
+which ``import policylab`` calls (~3 ms, Linux without a display only) because MuJoCo fixes its
+OpenGL backend when it is first imported.
 """
 
 from __future__ import annotations
