@@ -11,6 +11,7 @@ from gymnasium.envs.registration import load_env_creator
 
 from policylab.envs import atari
 from policylab.envs.classic import NativeVectorEnv, native_class, register_native_envs
+from policylab.envs.options import split_options
 from policylab.envs.spaces import check_supported
 from policylab.envs.vector import NativeBackend, SyncBackend, VecEnv
 from policylab.errors import EnvError
@@ -44,15 +45,17 @@ def make_vec(
     if isinstance(env, str):
         if atari.is_atari_id(env):  # ale-py's C++ AtariVectorEnv, its own preprocessing
             return atari.make_atari_vec(env, num_envs, seed)
-        native = _native_vector(env)
+        base, options = split_options(env)  # "ID?key=value": a variant of the task
+        native = _native_vector(base)
         if native is not None:
             cls, spec = native
             backend: Any = NativeBackend(
                 cls(num_envs=num_envs, max_episode_steps=spec.max_episode_steps,
-                    render_mode=render_mode, **spec.kwargs)
+                    render_mode=render_mode, **{**spec.kwargs, **options})
             )
         else:
-            backend = SyncBackend([_make_registered(env, render_mode) for _ in range(num_envs)])
+            backend = SyncBackend([_make_registered(base, render_mode, options)
+                                   for _ in range(num_envs)])
         return VecEnv(backend, env_id=env, seed=seed, rescale_actions=rescale_actions)
     if isinstance(env, gym.Env):
         if num_envs != 1:
@@ -81,7 +84,8 @@ def make_env(env: str | Callable[[], gym.Env] | gym.Env) -> gym.Env:
     if isinstance(env, str):
         if atari.is_atari_id(env):  # AtariPreprocessing + FrameStackObservation
             return atari.make_atari_env(env)
-        return _make_registered(env)
+        base, options = split_options(env)
+        return _make_registered(base, options=options)
     if isinstance(env, gym.Env):
         return _checked(env)
     if callable(env):
@@ -115,11 +119,14 @@ def _native_vector(env_id: str) -> tuple[type[NativeVectorEnv], Any] | None:
     return None
 
 
-def _make_registered(env_id: str, render_mode: str | None = None) -> gym.Env:
+def _make_registered(env_id: str, render_mode: str | None = None,
+                     options: dict[str, Any] | None = None) -> gym.Env:
     if env_id not in gym.registry:
         raise EnvError(_unknown_id_message(env_id))
     try:
-        kwargs = {} if render_mode is None else {"render_mode": render_mode}
+        kwargs = dict(options or {})
+        if render_mode is not None:
+            kwargs["render_mode"] = render_mode
         made = gym.make(env_id, **kwargs)
     except gym.error.Error as e:  # e.g. a missing optional dependency such as mujoco
         raise EnvError(
