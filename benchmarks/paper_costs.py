@@ -156,7 +156,7 @@ def _config(protocol: Any, task: str, algo: str, iterations: int) -> tuple[dict,
 
 
 def measure(protocol: Any, task: str, algo: str, iterations: int,
-            cma_generations: int = 3) -> Row:
+            cma_generations: int = 3, options: dict[str, Any] | None = None) -> Row:
     """Train ``algo`` for ``iterations`` iterations of the protocol's budget on ``task``
     after one warm-up iteration (not counted), and split its CPU time. CMA-ES stops after
     ``cma_generations`` generations instead (50,000 steps are dozens of its generations while
@@ -164,6 +164,7 @@ def measure(protocol: Any, task: str, algo: str, iterations: int,
     import policylab as pl
 
     opts, env, full = _config(protocol, task, algo, iterations)
+    opts.update({k: v for k, v in (options or {}).items() if k in opts})
     row = Row(task, algo, run_steps=int(full["options"]["total_timesteps"]))
     per_iter = int(opts["total_timesteps"]) // iterations
     if algo != "cmaes":  # CMA-ES's iteration is minutes; the env warm-up is Random's
@@ -247,21 +248,46 @@ def _cma_eigh(agent: Any, parts: dict[str, float], row: Row, horizon: int) -> di
     row_steps = row.steps
     its = max(int(parts["iterations"]), 1)
     gen_s = (parts["ask"] + parts["tell"]) / its  # the strategy's own cost per generation
-    step_s = (row.parts["env"] + row.parts["sampling"]) / max(row.steps, 1)
-    # a run's floor: every episode its full horizon, popsize x horizon steps a generation
+    # a run's floor: every episode its full horizon, popsize x horizon steps a generation. The
+    # timed generations' episodes were short (random policies fail fast), so the env and the
+    # batched forward are timed here over full-length steps of the population env
     popsize = int(parts["popsize"])
+    env_s, act_s = _population_step_cost(agent, popsize, horizon)
     full = popsize * horizon
-    per_gen = gen_s + eigh_s / gap + full * step_s
+    per_gen = gen_s + eigh_s / gap + horizon * (env_s + act_s)
     row.cpu, row.steps = per_gen, full  # steps/s at that floor
-    row.parts = {"env": full * step_s * row.parts["env"] / max(row.parts["env"]
-                                                              + row.parts["sampling"], 1e-12),
-                 "sampling": full * step_s * row.parts["sampling"] / max(
-                     row.parts["env"] + row.parts["sampling"], 1e-12),
+    row.parts = {"env": horizon * env_s, "sampling": horizon * act_s,
                  "update": gen_s + eigh_s / gap, "baseline": 0.0, "bookkeeping": 0.0}
     row.note = "at full-length episodes (a run's floor)"
     return {"dim": n, "ask_s": parts["ask"] / its, "tell_s": parts["tell"] / its,
             "eigh_s": eigh_s, "eigh_gap": gap, "popsize": popsize,
             "measured_steps_per_generation": row_steps / its, "generations": its}
+
+
+def _population_step_cost(agent: Any, popsize: int, steps: int) -> tuple[float, float]:
+    """CPU seconds of one step of the ``popsize``-copy population env (autoresetting) and of
+    one batched forward of ``popsize`` members, averaged over ``steps`` steps."""
+    from policylab.blackbox.params import ParamView
+    from policylab.blackbox.population import make_population_env
+    from policylab.blackbox.recurrent_population import make_population
+
+    policy = agent.policy
+    theta = ParamView(policy).get()
+    rng = np.random.default_rng(0)
+    pop = make_population(policy, theta + rng.standard_normal((popsize, len(theta))))
+    venv = make_population_env(agent.env_id or agent.env_factory, popsize, 0)
+    obs = venv.reset(seed=0)
+    act = pop.act(obs)
+    t = time.process_time()
+    for _ in range(steps):
+        act = pop.act(obs)
+    act_s = (time.process_time() - t) / steps
+    t = time.process_time()
+    for _ in range(steps):
+        obs = venv.step(act).obs
+    env_s = (time.process_time() - t) / steps
+    venv.close()
+    return env_s, act_s
 
 
 # ---------------------------------------------------------------------------- report
@@ -308,14 +334,16 @@ def write_speeds(rows: list[Row], path: Path = SPEEDS) -> None:
         paper.setdefault(r.algo, {})[r.task] = int(round(r.sps))
     stamp = datetime.date.today().isoformat()
     lines = [f"  paper:                                  # 50,000 steps per iteration = 100 "
-             f"copies x 500; benchmarks/paper_costs.py, {stamp}"]
+             f"copies x 500; benchmarks/paper_costs.py, {stamp}",
+             f"    # CPU time pinned to one core, load average {os.getloadavg()[0]:.0f} when "
+             "written; cmaes: a run's floor (full-length episodes, the lazy eigendecompositions "
+             "spread over their gap); ddpg: the steps that update"]
     for algo in [a for a in COLUMNS if a in paper] + [a for a in paper if a not in COLUMNS]:
         items = ", ".join(f"{t}: {v}" for t, v in sorted(paper[algo].items()))
         lines.append(f"    {algo}: {{{items}}}")
     block = "\n".join(lines) + "\n"
-    # the block runs from "  paper:" under steps_per_second to the next line that is blank or
-    # starts a top-level key / comment
-    m = re.search(r"^steps_per_second:\n(?:.*\n)*?(  paper:.*\n(?:(?:    .*|\s*#.*)\n)*)", text,
+    # the block runs from "  paper:" under steps_per_second to the first line indented less
+    m = re.search(r"^steps_per_second:\n(?:.*\n)*?(  paper:.*\n(?:    .*\n)*)", text,
                   flags=re.M)
     if m is None:
         raise SystemExit(f"{path}: no 'steps_per_second: paper:' block to rewrite")
@@ -343,6 +371,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5, help="runs per cell in the projection")
     ap.add_argument("--workers", type=int, default=2, help="cores the projection divides by")
     ap.add_argument("--write", action="store_true", help="rewrite speeds.yaml's paper block")
+    ap.add_argument("--options", default="{}",
+                    help='JSON overrides for the algorithms that have them, e.g. '
+                         '\'{"gradient": "autograd"}\' to time the reference path')
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -359,7 +390,8 @@ def main() -> None:
             if not protocol.applies(__import__("policylab.bench.suites", fromlist=["x"])
                                     .task_info(task).category, algo):
                 continue
-            row = measure(protocol, task, algo, args.iterations, args.cma_generations)
+            row = measure(protocol, task, algo, args.iterations, args.cma_generations,
+                          json.loads(args.options))
             rows.append(row)
             print(f"  {task} {algo}: {row.sps:.0f} steps/s ({row.steps} steps, "
                   f"{row.cpu:.1f} CPU s)", flush=True)

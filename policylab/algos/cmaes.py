@@ -11,8 +11,9 @@ by the rank-one (path p_c) and rank-μ updates:
     σ ← σ · exp((c_σ/d_σ)(‖p_σ‖ / E‖N(0, I)‖ − 1))
 
 Candidates are ranked by their mean return, or (``fitness='discounted'``) by Σ γ^t r_t from
-t = 0 as in rllab's first public commit. The policy the agent acts with is m. The optimizer is :class:`policylab.blackbox.CMAES`, which
-wraps ``cma.CMAEvolutionStrategy`` (not a rewrite) and checkpoints it without pickle.
+t = 0 as in rllab's first public commit. The policy the agent acts with is m. The optimizer is
+:class:`policylab.blackbox.CMAES`, which wraps ``cma.CMAEvolutionStrategy`` (not a rewrite)
+and checkpoints it without pickle.
 rllab's default σ_0 = 1 (Duan et al. 2016); λ defaults to ``cma``'s 4 + ⌊3 ln dim⌋.
 """
 

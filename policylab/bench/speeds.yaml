@@ -18,17 +18,17 @@ steps_per_second:
     cem: {rllab/CartPoleBalancing-v0: 12649}
     cmaes: {rllab/CartPoleBalancing-v0: 6404}
     ddpg: {rllab/CartPoleBalancing-v0: 345}
-  paper:                                  # 50,000 steps per iteration = 100 copies x 500
-    random: {rllab/CartPoleBalancing-v0: 252062}
-    reinforce: {rllab/CartPoleBalancing-v0: 30816}
-    tnpg: {rllab/CartPoleBalancing-v0: 52100}   # closed-form Fisher-vector products (was 30,800 with double backprop, same run)
-    rwr: {rllab/CartPoleBalancing-v0: 24985}
-    reps: {rllab/CartPoleBalancing-v0: 9912}
-    trpo: {rllab/CartPoleBalancing-v0: 43700}   # closed-form Fisher-vector products (was 26,700 with double backprop, same run)
-    cem: {rllab/CartPoleBalancing-v0: 12649}  # the quick figure (not measured at popsize 100)
-    ddpg: {rllab/CartPoleBalancing-v0: 345}   # DDPG's config is the same in both protocols
-    # cmaes: full CMA-ES on the 100-50-25 policy (~6,700 parameters) is not measured: minutes
-    # per covariance eigendecomposition
+  paper:                                  # 50,000 steps per iteration = 100 copies x 500; benchmarks/paper_costs.py, 2026-12-22
+    # CPU time pinned to one core on a shared 2-core AMD EPYC, load average 6-11 during the run; cmaes: a run's floor (full-length episodes, the lazy eigendecompositions spread over their gap); ddpg: the steps that update
+    random: {rllab/CartPoleBalancing-v0: 1030893}
+    reinforce: {rllab/CartPoleBalancing-v0: 76617}
+    tnpg: {rllab/CartPoleBalancing-v0: 36635}
+    rwr: {rllab/CartPoleBalancing-v0: 14398}
+    reps: {rllab/CartPoleBalancing-v0: 8038}
+    trpo: {rllab/CartPoleBalancing-v0: 36461}
+    cem: {rllab/CartPoleBalancing-v0: 61479}
+    cmaes: {rllab/CartPoleBalancing-v0: 5334}
+    ddpg: {rllab/CartPoleBalancing-v0: 130}
 
 # Env steps per CPU second of each task alone, uniform random actions at the protocol's copies
 # per step (benchmarks/env_speeds.py, one core, 2026-12-15, same loaded machine, Numba kernels
