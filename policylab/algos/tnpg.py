@@ -142,11 +142,11 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
     act ``(B, *act_shape)``, adv ``(B,)``.
     """
     params = policy.actor_parameters()
-    with torch.no_grad():
-        old = frozen(policy.dist(obs))  # π_old (a copy: the step overwrites θ in place)
-        logp_old = old.log_prob(act)
+    dist0 = policy.dist(obs)  # one pass at θ_old: π_old (frozen) and L(θ_old) with its graph
+    old = frozen(dist0)  # π_old (a copy: the step overwrites θ in place)
+    logp_old = old.log_prob(act)
     theta_old = flat_params(params)
-    L_old = surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
+    L_old = surrogate(dist0.log_prob(act), logp_old, adv)
     obs_f = fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0))  # F on a subsample, if asked
     with torch.no_grad():
         old_f = old if obs_f is obs else frozen(policy.dist(obs_f))

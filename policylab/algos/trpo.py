@@ -197,14 +197,18 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
     act ``(B, *act_shape)``, adv ``(B,)``.
     """
     params = policy.actor_parameters()
-    with torch.no_grad():
-        old = frozen(policy.dist(obs))  # π_old, fixed during the step
-        logp_old = old.log_prob(act)
-    if objective is None:
-        def objective(logp_old: Tensor) -> Tensor:
-            return surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
     theta_old = flat_params(params)
-    L_old = objective(logp_old)
+    if objective is None:
+        # one forward pass at θ_old gives π_old (frozen) and L(θ_old) with its graph
+        dist0 = policy.dist(obs)
+        old = frozen(dist0)  # π_old, fixed during the step
+        logp_old = old.log_prob(act)
+        L_old = surrogate(dist0.log_prob(act), logp_old, adv)
+    else:
+        with torch.no_grad():
+            old = frozen(policy.dist(obs))
+            logp_old = old.log_prob(act)
+        L_old = objective(logp_old)
     # F (and so s and sᵀFs) from a subsample of the batch where cfg.fvp_subsample < 1
     obs_f = fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0))
     with torch.no_grad():
@@ -216,25 +220,34 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
     beta = float(np.sqrt(2.0 * cfg.max_kl / ng.sFs)) if ng.sFs > 0 else 0.0
     fullstep = beta * ng.step_dir  # (P,)
 
+    # Each candidate θ_k is evaluated once: its π_θ gives both the surrogate and the KL, and
+    # the accepted one's also the step's statistics (the same numbers as a pass for each).
+    last: dict[str, Any] = {}
+
     def neg_surrogate(theta: Tensor) -> float:  # the line search minimises −L
         set_flat_params(params, theta)
         with torch.no_grad():
-            return -float(objective(logp_old))
+            d = policy.dist(obs)
+            L = (surrogate(d.log_prob(act), logp_old, adv) if objective is None
+                 else objective(logp_old))
+        last.update(theta=theta, dist=d, L=L)
+        return -float(L)
 
     def within_trust_region(theta: Tensor) -> bool:  # parameters already set to theta
-        with torch.no_grad():
-            return float(mean_kl(old, policy.dist(obs))) <= cfg.max_kl
+        return float(mean_kl(old, last["dist"])) <= cfg.max_kl
 
     theta_new, accepted, n_backtracks = backtracking_line_search(
         neg_surrogate, theta_old, fullstep,
         # expected improvement of the full step to first order: g·βs
         expected_improve=float(ng.g.dot(fullstep)) if cfg.accept_ratio > 0 else None,
         max_backtracks=cfg.max_backtracks, ratio=cfg.backtrack_ratio,
-        accept=within_trust_region, accept_ratio=cfg.accept_ratio)
+        accept=within_trust_region, accept_ratio=cfg.accept_ratio, f0=-float(L_old))
     set_flat_params(params, theta_new)  # θ_old again when nothing was accepted
     with torch.no_grad():
-        new = policy.dist(obs)
-        L_new = objective(logp_old)
+        if accepted:
+            new, L_new = last["dist"], last["L"]
+        else:
+            new, L_new = policy.dist(obs), L_old.detach()
         return {
             "surrogate_improvement": float(L_new - L_old.detach()),
             "expected_improvement": float(ng.g.dot(theta_new - theta_old)),

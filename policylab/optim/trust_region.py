@@ -195,6 +195,7 @@ def backtracking_line_search(
     ratio: float = 0.8,
     accept: Callable[[Tensor], bool] | None = None,
     accept_ratio: float = 0.1,
+    f0: float | None = None,
 ) -> tuple[Tensor, bool, int]:
     """Try x + ratioᵏ·fullstep for k = 0, 1, …, max_backtracks − 1; keep the first that passes.
 
@@ -206,12 +207,14 @@ def backtracking_line_search(
       (f(x) − f(x_k)) / (ratioᵏ · expected_improve) > ``accept_ratio``;
     - with ``accept``: ``accept(x_k)`` is true (TRPO: mean KL ≤ δ), evaluated after f(x_k).
 
+    ``f0``, when given, is f(x) already known (no evaluation at x).
+
     Returns:
         ``(x_new, accepted, n_backtracks)``: the first passing candidate and k, or
         ``(x, False, max_backtracks)`` when none passes.  ``f``'s side effects are not undone:
         call ``set_flat_params(module, x_new)`` afterwards.
     """
-    f0 = float(f(x))
+    f0 = float(f(x)) if f0 is None else float(f0)
     frac = 1.0
     for k in range(max_backtracks):
         x_new = x + frac * fullstep

@@ -243,3 +243,77 @@ def test_trpo_with_subsampled_fisher_still_bounds_the_full_batch_kl() -> None:
     assert 0.0 < _kl(policy, theta_old, obs) <= 0.01  # the line search is full-batch
     with pytest.raises(ConfigError, match="fvp_subsample"):
         build_config(trpo.Config, {"fvp_subsample": 0.0})
+
+
+def _reference_trpo_step(cfg, policy, obs, act, adv):
+    """TRPO's step written plainly: a fresh forward pass for every quantity (the definition the
+    step's shared passes must equal bit for bit)."""
+    from policylab.optim.trust_region import backtracking_line_search
+
+    params = policy.actor_parameters()
+    with torch.no_grad():
+        old = trpo.frozen(policy.dist(obs))
+        logp_old = old.log_prob(act)
+    theta_old = flat_params(params)
+    L_old = trpo.surrogate(policy.dist(obs).log_prob(act), logp_old, adv)
+    ng = natural_gradient(L_old, lambda: trpo.mean_kl(old, policy.dist(obs)), params,
+                          cfg.cg_damping, cfg.cg_iters)
+    beta = math.sqrt(2.0 * cfg.max_kl / ng.sFs)
+
+    def f(theta):
+        set_flat_params(params, theta)
+        with torch.no_grad():
+            return -float(trpo.surrogate(policy.dist(obs).log_prob(act), logp_old, adv))
+
+    def ok(theta):
+        with torch.no_grad():
+            return float(trpo.mean_kl(old, policy.dist(obs))) <= cfg.max_kl
+
+    theta_new, accepted, k = backtracking_line_search(
+        f, theta_old, beta * ng.step_dir, expected_improve=float(ng.g.dot(beta * ng.step_dir)),
+        max_backtracks=cfg.max_backtracks, ratio=cfg.backtrack_ratio, accept=ok,
+        accept_ratio=cfg.accept_ratio)
+    set_flat_params(params, theta_new)
+    with torch.no_grad():
+        new = policy.dist(obs)
+        L_new = trpo.surrogate(new.log_prob(act), logp_old, adv)
+    return theta_new, {"surrogate_improvement": float(L_new - L_old.detach()),
+                       "kl": float(trpo.mean_kl(old, new)),
+                       "entropy": float(new.entropy().mean()), "backtracks": float(k),
+                       "accepted": float(accepted)}
+
+
+@pytest.mark.parametrize("kind,max_kl,ratio,tries", [
+    ("gaussian", 0.01, 0.1, 5), ("categorical", 0.01, 0.1, 5),
+    ("gaussian", 0.3, 0.9999, 1)])  # the last: the one candidate fails, θ_old is kept
+def test_trpo_step_equals_its_plain_definition_bit_for_bit(kind: str, max_kl: float,
+                                                           ratio: float, tries: int) -> None:
+    """The step evaluates each candidate once and reuses π_old's pass; same floats as a fresh
+    forward pass for every quantity."""
+    policy, obs, act, adv = _batch(kind, n=300)
+    theta0 = flat_params(policy.actor_parameters())
+    cfg = trpo.Config(max_kl=max_kl, fvp="autograd", accept_ratio=ratio, max_backtracks=tries)
+    want_theta, want = _reference_trpo_step(cfg, policy, obs, act, adv)
+    set_flat_params(policy.actor_parameters(), theta0)
+    got = trpo.policy_step(cfg, policy, obs, act, adv)
+    assert torch.equal(flat_params(policy.actor_parameters()), want_theta)
+    for k, v in want.items():
+        assert got[k] == v, k
+    assert got["accepted"] == (0.0 if ratio > 0.99 else 1.0)
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "categorical"])
+def test_tnpg_step_equals_its_plain_definition_bit_for_bit(kind: str) -> None:
+    policy, obs, act, adv = _batch(kind, n=300)
+    params = policy.actor_parameters()
+    theta0 = flat_params(params)
+    cfg = tnpg.Config(max_kl=0.01, fvp="autograd")
+    with torch.no_grad():
+        old = trpo.frozen(policy.dist(obs))
+    L = trpo.surrogate(policy.dist(obs).log_prob(act), old.log_prob(act), adv)
+    ng = natural_gradient(L, lambda: trpo.mean_kl(old, policy.dist(obs)), params,
+                          cfg.cg_damping, cfg.cg_iters)
+    want = theta0 + math.sqrt(2 * cfg.max_kl / float(ng.g.dot(ng.step_dir))) * ng.step_dir
+    set_flat_params(params, theta0)
+    tnpg.policy_step(cfg, policy, obs, act, adv)
+    assert torch.equal(flat_params(params), want)
