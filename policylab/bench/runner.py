@@ -233,6 +233,42 @@ def _make_env(task: str, horizon: int | None, limit: int | None) -> Any:
     return factory
 
 
+def _ray_node() -> str | None:
+    """The Ray node id when running inside a Ray worker."""
+    ray = sys.modules.get("ray")
+    try:
+        return ray.get_runtime_context().get_node_id() if ray and ray.is_initialized() else None
+    except Exception:  # noqa: BLE001 - a record detail, never a failure
+        return None
+
+
+def _claim_run_dir(run_dir: Path, resumed: bool) -> Callable[[], bool]:
+    """Make this attempt the owner of ``run_dir`` and log it in ``attempts.jsonl`` (pid, host, Ray
+    node, whether it resumed a checkpoint); return a check that is true once a newer attempt
+    has claimed the directory. An attempt whose node was cut off (a killed raylet) may live on
+    for a moment beside the retry Ray starts elsewhere; it stops at its next iteration instead
+    of writing checkpoints beside the retry."""
+    import json
+    import uuid
+
+    from policylab.io import atomic_write_text
+
+    token = uuid.uuid4().hex
+    atomic_write_text(run_dir / "attempt", token + "\n")
+    record = {"attempt": token, "pid": os.getpid(), "host": socket.gethostname(),
+              "node": _ray_node(), "started": time.time(), "resumed": bool(resumed)}
+    with open(run_dir / "attempts.jsonl", "a") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def superseded() -> bool:
+        try:
+            return (run_dir / "attempt").read_text().strip() != token
+        except OSError:  # unreadable for a moment (a shared filesystem): keep going
+            return False
+
+    return superseded
+
+
 def execute_run(config: Mapping[str, Any], seed: int, run_dir: str | Path,
                 stop: Callable[[], bool] | None = None) -> dict[str, Any]:
     """Train one run (continuing from ``run_dir``'s checkpoint if it has one), evaluate it, and
@@ -245,21 +281,30 @@ def execute_run(config: Mapping[str, Any], seed: int, run_dir: str | Path,
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "worker.pid").write_text(f"{os.getpid()}\n")
+        resumed = _has_checkpoint(run_dir)
+        superseded = _claim_run_dir(run_dir, resumed)
         import torch
 
         from policylab.api import train
 
         env = _make_env(config["env"], config.get("horizon"), config.get("env_time_limit"))
         opts = dict(config["options"])
-        cb = (lambda run: not stop()) if stop is not None else None
+
+        def go_on(run: Any) -> bool:
+            return not ((stop is not None and stop()) or superseded())
+
         kw = dict(run_dir=run_dir, checkpoint_every=int(config.get("checkpoint_every", 10)),
-                  num_threads=1, callback=cb)
-        if _has_checkpoint(run_dir):
+                  num_threads=1, callback=go_on)
+        if resumed:
             agent = train(config["algo"], env, resume=run_dir,
                           total_timesteps=int(opts["total_timesteps"]), **kw)
         else:
             agent = train(config["algo"], env, seed=int(seed), config=opts, **kw)
         stats = agent.iteration_stats
+        if superseded():
+            return {"ok": False, "superseded": True, "attempt_time": time.perf_counter() - t0,
+                    "error": "a newer attempt of this run took its directory over (this one "
+                             "was presumed lost with its node); it stopped"}
         if stop is not None and stop():
             raise KeyboardInterrupt
         t_eval = time.perf_counter()
@@ -428,10 +473,21 @@ def _ray_missing() -> PolicylabError:
                           "`pip install policylab[ray]` (or use --backend local).")
 
 
+class ClusterLost(PolicylabError):
+    """The Ray cluster's head stopped answering while the sweep ran."""
+
+
 class RayBackend:
-    """Each run a Ray task (``num_cpus=1``); Ray re-runs a task whose worker died."""
+    """Each run a Ray task (``num_cpus=1``); Ray re-runs a task whose worker or node died.
+
+    The head is probed (a TCP connect to its GCS) every :attr:`PROBE_S` seconds: after
+    :attr:`PROBE_MISSES` failures in a row the sweep stops with :class:`ClusterLost`, rather than
+    wait for Ray to end the driver process after a minute without its head.
+    """
 
     name = "ray"
+    PROBE_S = 2.0
+    PROBE_MISSES = 5
 
     def __init__(self, workers: int | None, address: str | None = None,
                  max_retries: int = 3, object_store_memory: int = 256 * 1024 ** 2) -> None:
@@ -441,18 +497,56 @@ class RayBackend:
             raise _ray_missing() from None
         self._ray = ray
         self._started = False
+        self._lost = False
         if not ray.is_initialized():
             if address:
-                ray.init(address=address, log_to_driver=False)
+                try:
+                    ray.init(address=address, log_to_driver=False)
+                except (ConnectionError, RuntimeError, ValueError) as e:
+                    first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                    raise PolicylabError(
+                        f"cannot join the Ray cluster at {address!r} ({first.rstrip('.')}); "
+                        "start it first (`ray start --head` on the head node, see "
+                        "docs/cluster.md) or drop --ray-address to start a local Ray.") from None
             else:
                 ray.init(num_cpus=int(workers or os.cpu_count() or 1),
                          object_store_memory=int(object_store_memory), include_dashboard=False,
                          log_to_driver=False)
             self._started = True
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        self.slots = max(1, int(workers or cpus))
+        self._gcs = _host_port(ray.get_runtime_context().gcs_address)
+        self._probed, self._misses = time.monotonic(), 0
+        self._workers = workers
+        self.slots = self._cluster_slots()
+        self._sized = time.monotonic()
         self._task = ray.remote(num_cpus=1, max_retries=int(max_retries))(execute_run)
         self._refs: dict[Any, int] = {}
+
+    def _cluster_slots(self) -> int:
+        cpus = int(self._ray.cluster_resources().get("CPU", 1))
+        return max(1, int(self._workers or cpus))
+
+    def _check_head(self) -> None:
+        now = time.monotonic()
+        if self._gcs is None or now - self._probed < self.PROBE_S:
+            return
+        self._probed = now
+        try:
+            socket.create_connection(self._gcs, timeout=self.PROBE_S).close()
+            self._misses = 0
+        except OSError:
+            self._misses += 1
+        if self._misses >= self.PROBE_MISSES:
+            self._lost = True
+            host, port = self._gcs
+            raise ClusterLost(
+                f"lost the Ray cluster: its head at {host}:{port} stopped answering; the runs "
+                "under way are back to pending, so restart the cluster and rerun the same "
+                "command to resume from the store (they continue from their checkpoints).")
+        if self._misses == 0 and self._workers is None and now - self._sized > 10.0:
+            # nodes joined or left; asked only right after the head answered, since the call
+            # blocks for as long as a dead head does not
+            self._sized = now
+            self.slots = self._cluster_slots()
 
     @property
     def free(self) -> int:
@@ -462,6 +556,7 @@ class RayBackend:
         self._refs[self._task.remote(dict(config), int(seed), str(run_dir))] = run_id
 
     def wait(self, timeout: float) -> list[tuple[int, dict[str, Any]]]:
+        self._check_head()
         if not self._refs:
             time.sleep(min(timeout, 0.05))
             return []
@@ -481,6 +576,9 @@ class RayBackend:
         return out
 
     def shutdown(self) -> None:
+        if self._lost:  # nothing to cancel or disconnect from; Ray's calls would only hang
+            self._refs = {}
+            return
         for ref in list(self._refs):
             try:
                 self._ray.cancel(ref, force=True)
@@ -489,6 +587,12 @@ class RayBackend:
         self._refs = {}
         if self._started:
             self._ray.shutdown()
+
+
+def _host_port(address: str | None) -> tuple[str, int] | None:
+    """``"10.0.0.1:6379"`` → ``("10.0.0.1", 6379)`` (None when it is not of that form)."""
+    host, _, port = str(address or "").rpartition(":")
+    return (host, int(port)) if host and port.isdigit() else None
 
 
 def make_backend(name: str, workers: int | None, *, address: str | None = None,
@@ -652,6 +756,9 @@ def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[Plan
         res.interrupted = True
     except LeaseLost:  # another driver owns the runs now: stop without touching them
         lost = True
+        raise
+    except ClusterLost:  # the runs under way went with the cluster: back to pending
+        res.interrupted = True
         raise
     finally:
         # a second Ctrl-C / SIGTERM (e.g. `timeout` forwarding one) must not cut the cleanup
