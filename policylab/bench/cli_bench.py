@@ -32,6 +32,8 @@ examples:
 
 Rerunning the same command resumes: done runs are skipped, runs a killed driver left running
 are re-queued and continue from their checkpoints, failed runs are retried up to --retries.
+One driver per store: a second `policylab bench` on a store whose driver is alive is refused
+(--status shows the driver). A Ray cluster on several machines: docs/cluster.md.
 sweep.yaml keys: sweep, suite or tasks, algos, seeds, protocol, iterations, batch_size,
 options ({algo or all: {option: value or [values]}}). grid.yaml: {algo or all: {option:
 [values]}}. The store format and the protocols are described in docs/bench.md.
