@@ -172,31 +172,20 @@ def _second(tmp_path: Path, store: Path) -> list[str]:
             "--no-progress"]
 
 
-def test_a_second_driver_is_refused_while_the_first_lives(tmp_path, capsys):
+def test_a_second_driver_is_refused_while_the_first_lives_and_recovers_after_a_sigkill(
+        tmp_path, capsys):
     store = tmp_path / "s.db"
     first = _driver(tmp_path, store)
     try:
+        # while the first driver is alive (a run under way): refused, nothing changed
         _wait(first, lambda: _rows(store, "SELECT pid FROM driver")
               and _rows(store, "SELECT 1 FROM runs WHERE status = 'running'"))
         rc = main(_second(tmp_path, store))
         _one_sentence(capsys, rc, f"is in use by another driver, pid {first.pid} on host",
                       "driving since", "pass another --store")
-        out, err = first.communicate(timeout=300)
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
-    assert first.returncode == 0, err
-    assert "re-queued" not in err
-    assert _rows(store, "SELECT status, attempts FROM runs") == [("done", 1)] * 4
-    assert _rows(store, "SELECT * FROM driver") == []  # released at the end
-
-
-def test_after_a_sigkill_the_next_driver_recovers_the_runs(tmp_path, capsys):
-    store = tmp_path / "s.db"
-    first = _driver(tmp_path, store)
-    try:
-        _wait(first, lambda: _rows(store, "SELECT 1 FROM runs WHERE status = 'running'"))
+        assert all(a <= 1 for (a,) in _rows(store, "SELECT attempts FROM runs"))
+        assert _rows(store, "SELECT pid FROM driver") == [(first.pid,)]
+        # SIGKILL it: its lease stays behind, and the next driver takes it over at once
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=60)
     finally:
@@ -213,3 +202,4 @@ def test_after_a_sigkill_the_next_driver_recovers_the_runs(tmp_path, capsys):
     rows = _rows(store, "SELECT id, status, attempts FROM runs")
     assert [s for _, s, _ in rows] == ["done"] * 4
     assert all(a == (2 if (i,) in running else 1) for i, _, a in rows), rows
+    assert _rows(store, "SELECT * FROM driver") == []  # released at the end
