@@ -615,10 +615,9 @@ class Store:
         try:
             conn.execute("PRAGMA journal_mode = WAL")
             conn.execute(_CHOICES)
-            conn.execute(_DRIVER)
         except sqlite3.OperationalError:  # a read-only store can still be read
             pass
-        return cls(conn, p)
+        return cls(conn, p)  # the driver table comes with the first driver, not with a reader
 
     @classmethod
     def create(cls, path: str | Path) -> Store:
@@ -730,7 +729,10 @@ class Store:
                           command, _boot_id(), uuid.uuid4().hex)
         try:
             conn.execute("BEGIN IMMEDIATE")
+            conn.execute(_DRIVER)  # a store written before leases existed gets the table now
         except sqlite3.OperationalError as e:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
             raise PolicylabError(f"cannot write the results store {str(self.path)!r} (SQLite "
                                  f"says: {e}); a driver needs a store it can write.") from None
         try:

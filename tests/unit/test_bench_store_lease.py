@@ -163,3 +163,21 @@ def test_a_read_only_store_refuses_a_driver_with_one_sentence(tmp_path):
     with Store.open(path) as st, pytest.raises(store_mod.PolicylabError,
                                               match="a driver needs a store it can write"):
         st.acquire_driver()
+
+
+def test_readers_leave_a_store_from_before_leases_as_it_is(tmp_path):
+    import hashlib
+    import sqlite3
+
+    path = tmp_path / "old.db"
+    Store.create(path).close()
+    con = sqlite3.connect(path)
+    con.execute("DROP TABLE driver")  # as a store written before leases existed
+    con.commit()
+    con.close()
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    with Store.open(path) as st:  # what `policylab report` and `bench --status` do
+        assert st.driver() is None and st.runs() == []
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == digest
+    with Store.open(path) as st, st.acquire_driver():  # the first driver adds the table
+        assert st.driver().pid == os.getpid()
