@@ -4,12 +4,13 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: small solves, no pool
 
+# isort: off
 # policylab first: it pins the math libraries' code paths before NumPy and torch load them, as
 # the `policylab` command does (policylab/numerics.py)
 import policylab  # noqa: E402, F401
-
 import matplotlib  # noqa: E402
 import torch  # noqa: E402
+# isort: on
 
 matplotlib.use("Agg")
 torch.set_num_threads(1)
