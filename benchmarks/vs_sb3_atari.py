@@ -16,8 +16,10 @@ Three measurements, each printed with its ratio (policylab / peer):
 
 Both libraries train on ``PongNoFrameskip-v4`` (no sticky actions: what SB3's AtariWrapper is
 meant for), with ``--threads`` torch threads each; fps = env steps / wall seconds of ``learn``
-(env creation excluded). Needs the ``bench`` and ``atari`` extras. The numbers depend on what
-else the machine runs: run it pinned and alone where you can, e.g.
+(SB3's env creation excluded, policylab's included), and env steps per CPU second (this
+process's threads plus SB3's joined worker processes: what other load on the machine barely
+moves). Needs the ``bench`` and ``atari`` extras (envpool: ``pip install envpool``). The
+numbers depend on what else the machine runs: run it pinned and alone where you can, e.g.
 
     taskset -c 0,1 python benchmarks/vs_sb3_atari.py --threads 2
 """
@@ -25,6 +27,7 @@ else the machine runs: run it pinned and alone where you can, e.g.
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import numpy as np
@@ -33,66 +36,97 @@ import torch
 GAME = "PongNoFrameskip-v4"
 
 
-def ppo_policylab(steps: int, seed: int) -> float:
+def _cpu() -> float:
+    """CPU seconds of this process (all its threads) and of its joined child processes (SB3's
+    SubprocVecEnv workers, counted once the env is closed)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+class Clock:
+    """Wall and CPU seconds of a block: ``fps`` and ``cpu_fps`` for ``steps`` env steps."""
+
+    def __enter__(self) -> Clock:
+        self.t, self.c = time.perf_counter(), _cpu()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall, self.cpu = time.perf_counter() - self.t, _cpu() - self.c
+
+    def rates(self, steps: int) -> tuple[float, float]:
+        return steps / self.wall, steps / self.cpu
+
+
+def _game(**kwargs):
+    """The raw game for SB3's make_atari_env (ale-py's ids registered in each worker)."""
+    import ale_py
+    import gymnasium as gym
+
+    gym.register_envs(ale_py)
+    return gym.make(GAME, **kwargs)
+
+
+def ppo_policylab(steps: int, seed: int) -> tuple[float, float]:
     import policylab as pl
 
-    t0 = time.perf_counter()
-    pl.train("ppo", GAME, preset="zoo-atari-ppo", total_timesteps=steps, seed=seed,
-             num_threads=None)
-    return steps / (time.perf_counter() - t0)
+    with Clock() as c:
+        pl.train("ppo", GAME, preset="zoo-atari-ppo", total_timesteps=steps, seed=seed,
+                 num_threads=None)
+    return c.rates(steps)
 
 
-def ppo_sb3(steps: int, seed: int) -> float:
+def ppo_sb3(steps: int, seed: int) -> tuple[float, float]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_atari_env
     from stable_baselines3.common.vec_env import SubprocVecEnv, VecFrameStack
 
-    env = VecFrameStack(make_atari_env(GAME, n_envs=8, seed=seed, vec_env_cls=SubprocVecEnv),
+    env = VecFrameStack(make_atari_env(_game, n_envs=8, seed=seed, vec_env_cls=SubprocVecEnv),
                         n_stack=4)
     model = PPO("CnnPolicy", env, n_steps=128, batch_size=256, n_epochs=4, learning_rate=2.5e-4,
                 clip_range=0.1, ent_coef=0.01, vf_coef=0.5, seed=seed, verbose=0)
-    t0 = time.perf_counter()
-    model.learn(steps)
-    fps = steps / (time.perf_counter() - t0)
-    env.close()
-    return fps
+    with Clock() as c:
+        model.learn(steps)
+        env.close()  # joins the workers, so their CPU time is counted
+    return c.rates(steps)
 
 
-def dqn_policylab(steps: int, starts: int, seed: int) -> float:
+def dqn_policylab(steps: int, starts: int, seed: int) -> tuple[float, float]:
     import policylab as pl
 
-    t0 = time.perf_counter()
-    pl.train("dqn", GAME, preset="zoo-atari-dqn", total_timesteps=steps, seed=seed,
-             learning_starts=starts, num_threads=None)
-    return steps / (time.perf_counter() - t0)
+    with Clock() as c:
+        pl.train("dqn", GAME, preset="zoo-atari-dqn", total_timesteps=steps, seed=seed,
+                 learning_starts=starts, num_threads=None)
+    return c.rates(steps)
 
 
-def dqn_sb3(steps: int, starts: int, seed: int) -> float:
+def dqn_sb3(steps: int, starts: int, seed: int) -> tuple[float, float]:
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_atari_env
     from stable_baselines3.common.vec_env import VecFrameStack
 
-    env = VecFrameStack(make_atari_env(GAME, n_envs=1, seed=seed), n_stack=4)
+    env = VecFrameStack(make_atari_env(_game, n_envs=1, seed=seed), n_stack=4)
     model = DQN("CnnPolicy", env, buffer_size=100_000, learning_rate=1e-4, batch_size=32,
                 learning_starts=starts, target_update_interval=1000, train_freq=4,
                 gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01,
                 optimize_memory_usage=False, seed=seed, verbose=0)
-    t0 = time.perf_counter()
-    model.learn(steps)
-    fps = steps / (time.perf_counter() - t0)
-    env.close()
-    return fps
+    with Clock() as c:
+        model.learn(steps)
+        env.close()
+    return c.rates(steps)
 
 
-def step_rate(make, n: int, steps: int) -> float:
-    """Vector steps × copies per second of random actions (after one reset)."""
-    env, act = make(n)
+def step_rate(make, n: int, steps: int) -> tuple[float, float]:
+    """Env steps (vector steps × copies) per wall and per CPU second of random actions, after
+    one reset (the CPU includes the AsyncVectorEnv workers', counted once ``close`` joins
+    them)."""
+    env, act, close = make(n)
     rng = np.random.default_rng(0)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env(rng.integers(0, act, n))
-    rate = n * steps / (time.perf_counter() - t0)
-    return rate
+    with Clock() as c:
+        for _ in range(steps):
+            env(rng.integers(0, act, n))
+        close()
+    return c.rates(n * steps)
 
 
 def ale_vector(n: int):
@@ -100,7 +134,7 @@ def ale_vector(n: int):
 
     venv = pl.envs.make_vec(GAME, num_envs=n, seed=0)
     venv.reset()
-    return venv.step, int(venv.single_action_space.n)
+    return venv.step, int(venv.single_action_space.n), venv.close
 
 
 def gym_async(n: int):
@@ -110,7 +144,7 @@ def gym_async(n: int):
 
     env = gym.vector.AsyncVectorEnv([lambda: make_atari_env(GAME) for _ in range(n)])
     env.reset(seed=0)
-    return env.step, int(env.single_action_space.n)
+    return env.step, int(env.single_action_space.n), env.close
 
 
 def envpool_vector(n: int):
@@ -118,7 +152,7 @@ def envpool_vector(n: int):
 
     env = envpool.make_gymnasium(GAME.replace("NoFrameskip-v4", "-v5"), num_envs=n, seed=0)
     env.reset()
-    return env.step, int(env.action_space.n)
+    return env.step, int(env.action_space.n), env.close
 
 
 def main() -> None:
@@ -133,7 +167,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    rows: list[tuple[str, float, float]] = []
+    rows: list[tuple[str, tuple[float, float], tuple[float, float]]] = []
     if "ppo" not in args.skip:
         rows.append(("PPO training fps (8 envs)", ppo_policylab(args.ppo_steps, args.seed),
                      ppo_sb3(args.ppo_steps, args.seed)))
@@ -151,9 +185,11 @@ def main() -> None:
                              step_rate(envpool_vector, n, args.env_steps)))
             except ImportError:
                 print(f"envpool is not installed: no envpool row at {n} copies")
-    print(f"\n{'measurement':<62} {'policylab':>10} {'peer':>10} {'ratio':>7}")
-    for name, ours, peer in rows:
-        print(f"{name:<62} {ours:>10.1f} {peer:>10.1f} {ours / peer:>6.2f}x")
+    print(f"\n{'measurement (steps/s; per CPU s)':<60} {'policylab':>9} {'peer':>9} "
+          f"{'ratio':>6} {'/CPU pl':>9} {'/CPU peer':>9} {'ratio':>6}")
+    for name, (ours, ours_c), (peer, peer_c) in rows:
+        print(f"{name:<60} {ours:>9.1f} {peer:>9.1f} {ours / peer:>5.2f}x {ours_c:>9.1f} "
+              f"{peer_c:>9.1f} {ours_c / peer_c:>5.2f}x")
 
 
 if __name__ == "__main__":

@@ -206,12 +206,16 @@ class CNNActorCritic(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         return self.act(obs, True)
 
-    def act_logp(self, obs: Tensor) -> tuple[Tensor, Tensor, None]:
-        """``(action, logp, None)`` without gradients (values come batched after a rollout)."""
+    def act_logp(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+        """``(action, logp, value)`` without gradients: with one shared torso V(s_t) costs a
+        linear layer here, so the rollout (:func:`policylab.data.collect`) does not run the
+        CNN on the whole rollout again for it (value None without a critic)."""
         with torch.no_grad():
-            d = self.pi(self.body(obs))
+            h = self.body(obs)
+            d = self.pi(h)
             a = d.sample()
-            return a, d.log_prob(a), None
+            v = None if self.v is None else self.v(h).squeeze(-1)
+            return a, d.log_prob(a), v
 
     def act_value(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(action, logp, value)`` from one torso pass, without gradients."""
