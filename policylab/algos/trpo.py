@@ -241,7 +241,7 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
         # expected improvement of the full step to first order: g·βs
         expected_improve=float(ng.g.dot(fullstep)) if cfg.accept_ratio > 0 else None,
         max_backtracks=cfg.max_backtracks, ratio=cfg.backtrack_ratio,
-        accept=within_trust_region, accept_ratio=cfg.accept_ratio, f0=-float(L_old))
+        accept=within_trust_region, accept_ratio=cfg.accept_ratio, f0=-float(L_old.detach()))
     set_flat_params(params, theta_new)  # θ_old again when nothing was accepted
     with torch.no_grad():
         if accepted:
