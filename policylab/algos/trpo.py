@@ -234,7 +234,8 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
         return -float(L)
 
     def within_trust_region(theta: Tensor) -> bool:  # parameters already set to theta
-        return float(mean_kl(old, last["dist"])) <= cfg.max_kl
+        with torch.no_grad():  # a state-independent log_std is the parameter itself
+            return float(mean_kl(old, last["dist"])) <= cfg.max_kl
 
     theta_new, accepted, n_backtracks = backtracking_line_search(
         neg_surrogate, theta_old, fullstep,
