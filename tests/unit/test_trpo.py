@@ -277,10 +277,10 @@ def _reference_trpo_step(cfg, policy, obs, act, adv):
     with torch.no_grad():
         new = policy.dist(obs)
         L_new = trpo.surrogate(new.log_prob(act), logp_old, adv)
-    return theta_new, {"surrogate_improvement": float(L_new - L_old.detach()),
-                       "kl": float(trpo.mean_kl(old, new)),
-                       "entropy": float(new.entropy().mean()), "backtracks": float(k),
-                       "accepted": float(accepted)}
+        return theta_new, {"surrogate_improvement": float(L_new - L_old.detach()),
+                           "kl": float(trpo.mean_kl(old, new)),
+                           "entropy": float(new.entropy().mean()), "backtracks": float(k),
+                           "accepted": float(accepted)}
 
 
 @pytest.mark.parametrize("kind,max_kl,ratio,tries", [
