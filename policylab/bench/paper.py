@@ -1,7 +1,8 @@
 """Table 1 of Duan et al. 2016 ("Benchmarking Deep Reinforcement Learning for Continuous Control",
 ICML 2016) as data: mean ± std of the paper's metric over 5 seeds per cell.
 
-The metric is the average undiscounted return over all trajectories of all training iterations.
+The metric is the mean over training iterations of each iteration's average undiscounted return
+(the caption's "average return over all training iterations"; rllab's per-iteration AverageReturn).
 Rows keep the paper's order and labels (``*`` marks the tasks the hyper-parameters were tuned
 on); cells are keyed by policylab's task ids and algorithm names. The paper prints "N/A" (CMA-ES
 on the largest tasks) and "–" (no DDPG on the partially observable tasks); both are missing

@@ -78,8 +78,8 @@ def table_markdown(rows: Sequence[Row], algos: Sequence[str], stores: Sequence[S
     else:
         lines += [f"Store: `{stores[0].path}`, up to {stores[0].seeds_per_cell} seeds per "
                   "cell (the paper: 5). Each cell: ours (paper).", ""]
-    lines += ["Mean ± std over seeds (ddof 1) of the average return over all training "
-              "iterations' trajectories. **Bold**: the row's best and every algorithm not "
+    lines += ["Mean ± std over seeds (ddof 1) of the mean over training iterations of each "
+              "iteration's average return. **Bold**: the row's best and every algorithm not "
               "significantly different from it (Welch's t-test, p < 0.05), applied to our runs "
               "and, from its mean, std and n = 5, to the paper's. † ours lies outside the "
               "paper's mean ± 2 std; †k: and the named difference k below accounts for it. "
