@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from policylab.bench import paper
 from policylab.bench import stats as st
 from policylab.bench.report.model import Cell, Row, StoreData
-from policylab.bench.report.text import Notes, ms, num, short
+from policylab.bench.report.text import Notes, cell_notes, ms, num, short
 
 
 def md_escape(text: str) -> str:
@@ -25,13 +25,7 @@ def _ours(c: Cell, notes: Notes) -> str:
     text = ms(c.stats.mean, c.stats.std)
     if c.bold:
         text = f"**{text}**"
-    extra = []
-    if c.stats.n < c.seeds_expected:
-        extra.append(f"n={c.stats.n}")
-    if c.failed:
-        extra.append(f"{len(c.failed)} failed")
-    if c.configs > 1:
-        extra.append(f"{c.configs} configs")
+    extra = cell_notes(c)
     if extra:
         text += " [" + ", ".join(extra) + "]"
     if c.inside_paper is False:

@@ -19,7 +19,7 @@ import jinja2
 from policylab.bench import paper
 from policylab.bench import stats as st
 from policylab.bench.report.model import Cell, Row, StoreData, overall_agreement
-from policylab.bench.report.text import Notes, ms, num, short
+from policylab.bench.report.text import Notes, cell_notes, ms, num, short
 
 
 @dataclass(frozen=True)
@@ -49,13 +49,7 @@ def _ours(c: Cell, tag: str, diff_p: float | None, notes: Notes) -> OursView:
         if c.status == "failed":
             return OursView("fail", tag, short(c.error, 80), title=c.error)
         return OursView("miss", tag, c.status)
-    extra = []
-    if c.stats.n < c.seeds_expected:
-        extra.append(f"n={c.stats.n}")
-    if c.failed:
-        extra.append(f"{len(c.failed)} failed")
-    if c.configs > 1:
-        extra.append(f"{c.configs} configs")
+    extra = cell_notes(c)
     title = (f"seeds {c.seeds}; p vs best {num(c.p_vs_best, 3)}; "
              f"Welch p vs paper {num(c.p_vs_paper, 3)}")
     if c.failed:

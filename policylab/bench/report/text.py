@@ -6,7 +6,7 @@ import math
 from collections.abc import Sequence
 
 from policylab.bench import differences
-from policylab.bench.report.model import Row
+from policylab.bench.report.model import Cell, Row
 
 
 def num(v: float | None, digits: int = 1) -> str:
@@ -22,6 +22,19 @@ def num(v: float | None, digits: int = 1) -> str:
 def ms(mean: float, std: float) -> str:
     """``mean ± std`` to one decimal."""
     return f"{num(mean)} ± {num(std)}"
+
+
+def cell_notes(c: Cell) -> list[str]:
+    """What a cell's number does not say by itself: fewer seeds than its row's other cells,
+    failed runs, several configs pooled (the Markdown's and the page's brackets)."""
+    out = []
+    if c.stats is not None and c.stats.n < c.seeds_expected:
+        out.append(f"n={c.stats.n}")
+    if c.failed:
+        out.append(f"{len(c.failed)} failed")
+    if c.configs > 1:
+        out.append(f"{c.configs} configs")
+    return out
 
 
 def short(text: str, limit: int = 60) -> str:
