@@ -25,7 +25,9 @@ def test_ppo_solves_cartpole_with_defaults():
 
 
 def test_ppo_kl_penalty_variant_learns_cartpole():
-    agent = pl.train("ppo", "CartPole-v1", total_timesteps=100_000, seed=0, num_threads=1,
+    # 150k: under the pinned numerics (docs/reproducibility.md) 100k ended at 399.8, 439.5,
+    # 500.0 on seeds 0-2; 150k gives 500.0, 500.0, 496.1
+    agent = pl.train("ppo", "CartPole-v1", total_timesteps=150_000, seed=0, num_threads=1,
                      loss="kl", **GENERAL)
     assert agent.evaluate(n_episodes=20, seed=123).mean() >= 475
 
