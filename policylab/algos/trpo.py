@@ -230,7 +230,7 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
             d = policy.dist(obs)
             L = (surrogate(d.log_prob(act), logp_old, adv) if objective is None
                  else objective(logp_old))
-        last.update(theta=theta, dist=d, L=L)
+        last.update(dist=d, L=L)
         return -float(L)
 
     def within_trust_region(theta: Tensor) -> bool:  # parameters already set to theta
