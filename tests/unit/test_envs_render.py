@@ -62,7 +62,9 @@ def _frames_of(env_id: str, steps: int = 8) -> tuple[np.ndarray, np.ndarray]:
     first = env.render()
     rng = np.random.default_rng(0)
     for _ in range(steps):
-        a = env.action_space.sample() if env.action_space.shape == () else (
+        # one push held for every step, so the bodies surely move (random discrete actions
+        # can cancel out: the cart back where it was, not one pixel changed)
+        a = env.action_space.n - 1 if env.action_space.shape == () else (
             np.sign(rng.standard_normal(env.action_space.shape)) * env.action_space.high)
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
