@@ -37,6 +37,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data", ("policylab.data",)),
     ("nn", ("policylab.nn",)),
     ("blackbox", ("policylab.blackbox",)),
+    ("fast", ("policylab.fast",)),
     ("run", ("policylab.run", "policylab.agent", "policylab.recording")),
     ("algos", ("policylab.algos",)),
     ("api", ("policylab.api", "policylab.presets", "policylab")),
@@ -74,9 +75,6 @@ through one selection line (FAST_PATH_RULE)."""
 FAST_PATH_EXCEPTIONS: dict[str, str] = {
     "dqn": "imports nn.fastmlp and optim.fused.make_train_step (two lines); dqn.py is being "
            "edited by the pixels work this session",
-    "ppo": "imports nn.fastmlp and optim.fused (flat_adam_state, make_train_step) and keeps its "
-           "closed-form and NumPy steps in ppo.py; deferred (ppo.py is being edited by the "
-           "pixels work this session)",
     "reinforce": "imports nn.score as a module and GRAD_MODES (two lines); owned by the speed "
                  "work this session",
     "rwr": "imports nn.score as a module and GRAD_MODES (two lines); owned by the speed work",

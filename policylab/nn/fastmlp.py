@@ -19,6 +19,9 @@ callers keep autograd for anything else (dueling heads, other activations).
 Acting runs one forward pass on a handful of observations per environment step, where a torch
 call costs several µs of dispatch whatever the size: :func:`numpy_forward` computes the same
 network with NumPy on zero-copy views of the (CPU) parameters, ~3× faster at batch 1-8.
+:func:`numpy_layers_forward` / :func:`numpy_layers_backward` are the one NumPy MLP of the
+package: acting, population evaluation (``blackbox/population.py``) and PPO's NumPy step
+(``policylab/fast/ppo.py``) all run it.
 """
 
 from __future__ import annotations
@@ -82,6 +85,17 @@ def _parse(net: nn.Module) -> _Layers | None:
         else:
             return None
     return layers
+
+
+def activation_code(act: type[nn.Module] | None) -> int:
+    """The NumPy passes' activation code: 1 ReLU, 2 tanh, 0 none."""
+    return 1 if act is nn.ReLU else 2 if act is nn.Tanh else 0
+
+
+def coded_linears(net: nn.Module) -> list[tuple[nn.Linear, int]] | None:
+    """``[(linear, activation code), …]`` of a :func:`supports` network, else None."""
+    layers = _layers(net)
+    return None if layers is None else [(lin, activation_code(act)) for lin, act in layers]
 
 
 def supports(net: nn.Module) -> bool:
@@ -199,8 +213,8 @@ def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]
     if all(lin.weight.device.type == "cpu" and lin.weight.dtype == torch.float32
            for lin, _ in layers):
         # views: in-place optimizer steps and load_state_dict show through without a copy
-        views = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(),
-                  1 if act is nn.ReLU else 2 if act is nn.Tanh else 0) for lin, act in layers]
+        views = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(), activation_code(act))
+                 for lin, act in layers]
     _VIEWS[net] = (ptrs, layers, views)
     return views
 
@@ -223,13 +237,14 @@ def numpy_forward(net: nn.Sequential, x: np.ndarray) -> np.ndarray | None:
 
 
 def numpy_layers_forward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
-                         h: np.ndarray) -> np.ndarray:
+                         h: np.ndarray, outputs: list[np.ndarray] | None = None) -> np.ndarray:
     """``h ← φ(h @ Wᵀ + b)`` through ``(Wᵀ, b, activation code)`` layers (code 1 ReLU, 2 tanh,
     0 none), activations in place.
 
     One network: Wᵀ ``(in, out)``, b ``(out,)``, h ``(B, in)``. Or P stacked members (population
     evaluation): Wᵀ ``(P, in, out)``, b ``(P, 1, out)``, h ``(P, k, in)`` — member m's rows
-    times member m's weights, one ``matmul`` per layer for all.
+    times member m's weights, one ``matmul`` per layer for all. ``outputs``: every layer's
+    output is appended to it (pass ``[x]`` to keep the tape :func:`numpy_layers_backward` reads).
     """
     for w_t, b, code in layers:
         h = h @ w_t
@@ -238,4 +253,35 @@ def numpy_layers_forward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
             np.maximum(h, 0.0, out=h)
         elif code == 2:
             np.tanh(h, out=h)
+        if outputs is not None:
+            outputs.append(h)
     return h
+
+
+def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
+                          grads: Sequence[tuple[np.ndarray, np.ndarray]],
+                          outputs: list[np.ndarray], delta: np.ndarray) -> None:
+    """:func:`mlp_backward` in NumPy for one network: from ``delta = ∂L/∂y`` ``(B, out_dim)``
+    write ∂L/∂W_l = δ_lᵀ h_{l−1} and ∂L/∂b_l = Σ δ_l into ``grads`` (``(∂W (out, in), ∂b)``
+    per layer, e.g. views of one flat gradient vector); δ_{l−1} = (δ_l W_l) ⊙ φ'.
+
+    ``outputs`` is the tape of ``numpy_layers_forward(layers, x, outputs=[x])``; tanh layers'
+    entries are overwritten (φ' computed in place on them).
+    """
+    ones = None
+    for i in range(len(layers) - 1, -1, -1):
+        w_t, _b, code = layers[i]
+        gw, gb = grads[i]
+        out = outputs[i + 1]
+        if code == 1:
+            delta = delta * (out > 0)
+        elif code == 2:  # in place on the layer's own output: 1 − h², then δ ⊙ (1 − h²)
+            np.multiply(out, out, out=out)
+            np.subtract(1.0, out, out=out)
+            delta = np.multiply(delta, out, out=out)
+        np.matmul(delta.T, outputs[i], out=gw)
+        if ones is None:
+            ones = np.ones(delta.shape[0], delta.dtype)
+        np.matmul(ones, delta, out=gb)  # Σ_rows δ as a product: ~5× faster than np.sum
+        if i > 0:
+            delta = delta @ w_t.T

@@ -11,13 +11,12 @@ import pytest
 import torch
 
 import policylab as pl
-from policylab.algos.ppo import (
-    Config,
+from policylab.algos.ppo import Config, ppo_loss
+from policylab.fast.ppo import (
     closed_form_supported,
     make_closed_form_step,
     make_numpy_step,
     numpy_step_supported,
-    ppo_loss,
 )
 from policylab.nn import ActorCritic
 from policylab.nn.qnets import adam
