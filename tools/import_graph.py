@@ -72,14 +72,7 @@ FAST_PATH_MODULES: tuple[str, ...] = ("policylab.fast", "policylab.nn.fastmlp",
 """Speed paths (closed-form gradients, NumPy MLPs, fused steps): an algorithm file reaches them
 through one selection line (FAST_PATH_RULE)."""
 
-FAST_PATH_EXCEPTIONS: dict[str, str] = {
-    "dqn": "imports nn.fastmlp and optim.fused.make_train_step (two lines); dqn.py is being "
-           "edited by the pixels work this session",
-    "reinforce": "imports nn.score as a module and GRAD_MODES (two lines); owned by the speed "
-                 "work this session",
-    "rwr": "imports nn.score as a module and GRAD_MODES (two lines); owned by the speed work",
-    "reps": "imports nn.score as a module and GRAD_MODES (two lines); owned by the speed work",
-}
+FAST_PATH_EXCEPTIONS: dict[str, str] = {}
 """Algorithm files that break FAST_PATH_RULE today, each with why; a file that keeps the rule
 must leave this list (the check says so)."""
 

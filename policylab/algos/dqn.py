@@ -38,10 +38,9 @@ from policylab.envs import atari
 from policylab.envs.atari import AtariVecEnv
 from policylab.envs.spaces import obs_dim
 from policylab.explore import epsilon_greedy, linear_epsilon
-from policylab.nn import fastmlp
+from policylab.fast.dqn import choose_step
 from policylab.nn.cnn import CNNQNetwork, use_cnn
 from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
-from policylab.optim.fused import make_train_step
 from policylab.registry import register
 
 if TYPE_CHECKING:
@@ -174,27 +173,6 @@ def dqn_loss_at(q_net: QNetwork, obs: Tensor, act: Tensor, y: Tensor, g: Tensor,
                     y.index_select(0, g)[0], kind=kind)
 
 
-def dqn_loss_grad(q: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
-                  ) -> tuple[Tensor, Tensor]:
-    """∂L/∂Q(s, ·) of :func:`dqn_loss` in closed form, from the outputs q ``(B, n)``.
-
-    With d = Q(s, a) − y, ∂L/∂Q(s, a) = clip(d, −1, 1) / B (Huber) or d / B (½x²), and 0 for
-    the other actions. Returns (grad ``(B, n)``, [loss, mean Q(s, a)]).
-    """
-    q_sa = q.gather(1, act[:, None]).squeeze(1)
-    d = q_sa - y
-    if kind == "huber":
-        g = d.clamp(-1.0, 1.0)
-        # Huber(d) = g·(d − g/2) with g = clip(d, −1, 1): ½d² inside, |d| − ½ outside (a few
-        # 64-element ops instead of smooth_l1_loss's ~30 µs)
-        loss = torch.dot(g, d - 0.5 * g) / d.shape[0]
-    else:
-        g = d
-        loss = 0.5 * torch.dot(d, d) / d.shape[0]
-    grad = torch.zeros_like(q).scatter_(1, act[:, None], (g / d.shape[0])[:, None])
-    return grad, torch.stack([loss, q_sa.mean()])
-
-
 STATS = ("q_loss", "q_mean")
 
 
@@ -221,7 +199,7 @@ def update(cfg: Config, q_net: QNetwork, target: QNetwork, step, replay: ReplayB
     """One round of ``gradient_steps`` minibatch steps; returns the summed STATS ``(2,)``.
 
     ``step(obs, act, y) -> stats`` is the train step from
-    :func:`policylab.optim.fused.make_train_step`; with ``K = steps_per_call(cfg) > 1`` it is
+    :func:`policylab.fast.dqn.choose_step`; with ``K = steps_per_call(cfg) > 1`` it is
     ``step(obs, act, y, g) -> stats (K, 2)`` on the round's stacked minibatches (``g``: the
     ``(K, 1)`` minibatch indices of the call).
     """
@@ -285,25 +263,19 @@ def _train(cfg: Config, run: Run) -> QNetwork:
               **({"replay": replay} if cfg.checkpoint_replay else {}))
     atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)
     loss_fn = partial(dqn_loss, kind=cfg.loss)
-    if cfg.optimizer == "rmsprop":
+    K = steps_per_call(cfg)
+    # the compiled and the closed-form steps live in policylab/fast/dqn.py (None: neither fits)
+    fast = choose_step(q_net, opt, cfg, partial(dqn_loss_at, kind=cfg.loss) if K > 1 else loss_fn,
+                       K)
+    if fast is not None:
+        step = fast
+    elif cfg.optimizer == "rmsprop":
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
             loss, stats = loss_fn(q_net, o, a, y)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm)
             opt.step()
             opt.zero_grad(set_to_none=True)
-            return stats
-    elif cfg.compile:
-        K = steps_per_call(cfg)
-        step = make_train_step(q_net, partial(dqn_loss_at, kind=cfg.loss) if K > 1 else loss_fn,
-                               opt, cfg.max_grad_norm, compile=True, steps_per_call=K)
-    elif isinstance(q_net, QNetwork) and not q_net.dueling and fastmlp.supports(q_net.q):
-        # the same gradient without autograd: ~2× faster steps on small networks
-        def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:
-            q, tape = fastmlp.mlp_forward(q_net.q, o)
-            grad, stats = dqn_loss_grad(q, a, y, kind=cfg.loss)
-            flat_grad = fastmlp.mlp_backward(tape, grad)
-            adam_step(opt, cfg.max_grad_norm, flat_grad)
             return stats
     else:
         def step(o: Tensor, a: Tensor, y: Tensor) -> Tensor:

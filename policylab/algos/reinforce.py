@@ -41,9 +41,14 @@ from policylab.data import (
 )
 from policylab.data.baselines import RolloutLinearBaseline
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences
-from policylab.nn import ActorCritic, score
+from policylab.nn import ActorCritic
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
-from policylab.nn.score import GRAD_MODES
+from policylab.nn.score import (
+    GRAD_MODES,
+    choose,
+    numpy_dist,
+    weighted_logp_backward,
+)
 from policylab.registry import register
 from policylab.run import Run
 
@@ -149,11 +154,11 @@ def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
     recurrent = is_recurrent(policy)
     # what π reads: the observations, or (recurrent) all env columns as whole sequences
     x = buf.sequences() if recurrent else b.obs
-    closed = not recurrent and score.choose(getattr(cfg, "gradient", "autograd"), policy)
+    closed = not recurrent and choose(getattr(cfg, "gradient", "autograd"), policy)
     opt.zero_grad(set_to_none=True)
     if closed:  # the same gradient, the backward written out (policylab.nn.score)
         # L = −(1/B) Σ log π(a_i|s_i) Â_i − β H̄: coefficients c_i = Â_i / B
-        res = score.weighted_logp_backward(policy, x, b.act, adv / adv.shape[0], cfg.ent_coef)
+        res = weighted_logp_backward(policy, x, b.act, adv / adv.shape[0], cfg.ent_coef)
         pg_loss_v, entropy_v = res.nll, res.entropy
     else:
         dist = policy.dist(x)
@@ -168,7 +173,7 @@ def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
     opt.step()
     with torch.no_grad():
         # k3 estimator of KL[π_old ‖ π_new] over the batch, after the step
-        new = score.numpy_dist(policy, x) if closed else policy.dist(x)
+        new = numpy_dist(policy, x) if closed else policy.dist(x)
         log_ratio = new.log_prob(b.act) - b.logp
         approx_kl = ((log_ratio.exp() - 1.0) - log_ratio).mean()
     stats = {"pg_loss": pg_loss_v, "entropy": entropy_v, "approx_kl": approx_kl.item()}

@@ -39,8 +39,8 @@ from policylab.algos.rwr import fit_policy
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, discounted_returns
 from policylab.data.baselines import EpisodeClock, time_features
-from policylab.nn import ActorCritic, score
-from policylab.nn.score import GRAD_MODES
+from policylab.nn import ActorCritic
+from policylab.nn.score import GRAD_MODES, choose, numpy_dist
 from policylab.registry import register
 from policylab.run import Run
 
@@ -217,14 +217,14 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         dual.eta = sol.eta
         weights = torch.as_tensor(sol.weights * len(sol.weights), dtype=torch.float32)
         act = buf.act.reshape(T * N, *buf.act.shape[2:])
-        fast = score.choose(cfg.gradient, policy)
+        fast = choose(cfg.gradient, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
-            old = (score.numpy_dist(policy, flat_obs) if fast
+            old = (numpy_dist(policy, flat_obs) if fast
                    else copy.deepcopy(policy.dist(flat_obs).detach()))
         loss = fit_policy(cfg, policy, flat_obs, act, weights)
         with torch.no_grad():
-            new = score.numpy_dist(policy, flat_obs) if fast else policy.dist(flat_obs)
+            new = numpy_dist(policy, flat_obs) if fast else policy.dist(flat_obs)
             policy_kl = float(old.kl(new).mean())
             entropy = float(new.entropy().mean())
         ess = 1.0 / float(np.sum(sol.weights ** 2)) / len(sol.weights)

@@ -40,9 +40,14 @@ from policylab.data.sequence import (
     collect_sequences,
     sequence_minibatches,
 )
-from policylab.nn import ActorCritic, score
+from policylab.nn import ActorCritic
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
-from policylab.nn.score import GRAD_MODES
+from policylab.nn.score import (
+    GRAD_MODES,
+    choose,
+    numpy_dist,
+    weighted_logp_backward,
+)
 from policylab.registry import register
 from policylab.run import Run
 
@@ -155,7 +160,7 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
     params = policy.actor_parameters()
     # the speed path: the same loss and gradient, the backward written out (policylab.nn.score)
     closed = (not isinstance(obs, SequenceBatch)
-              and score.choose(getattr(cfg, "gradient", "autograd"), policy))
+              and choose(getattr(cfg, "gradient", "autograd"), policy))
     if cfg.optimizer == "lbfgs":
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.fit_iters,
                                 line_search_fn="strong_wolfe")
@@ -164,7 +169,7 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
         def closure() -> Tensor:
             opt.zero_grad(set_to_none=True)
             if closed:
-                return torch.tensor(score.weighted_logp_backward(policy, obs, act, coef).loss)
+                return torch.tensor(weighted_logp_backward(policy, obs, act, coef).loss)
             loss = weighted_nll(policy.dist(obs).log_prob(act), weights)
             loss.backward()
             return loss
@@ -186,13 +191,13 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
                 opt.zero_grad(set_to_none=True)
                 if closed:
                     w = weights[idx]
-                    score.weighted_logp_backward(policy, obs[idx], act[idx], w / w.sum())
+                    weighted_logp_backward(policy, obs[idx], act[idx], w / w.sum())
                 else:
                     loss = weighted_nll(policy.dist(obs[idx]).log_prob(act[idx]), weights[idx])
                     loss.backward()
                 opt.step()
     with torch.no_grad():
-        dist = score.numpy_dist(policy, obs) if closed else policy.dist(obs)
+        dist = numpy_dist(policy, obs) if closed else policy.dist(obs)
         return float(weighted_nll(dist.log_prob(act), weights))
 
 
@@ -249,13 +254,13 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             buf.adv.copy_(weights.reshape(T, N))  # the weights travel with their sequences
             buf.v_target.copy_(G)
             x = buf.sequences()
-        fast = carried is None and score.choose(cfg.gradient, policy)
+        fast = carried is None and choose(cfg.gradient, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
-            old = score.numpy_dist(policy, x) if fast else copy.deepcopy(policy.dist(x).detach())
+            old = numpy_dist(policy, x) if fast else copy.deepcopy(policy.dist(x).detach())
         loss = fit_policy(cfg, policy, x, act, weights)
         with torch.no_grad():
-            new = score.numpy_dist(policy, x) if fast else policy.dist(x)
+            new = numpy_dist(policy, x) if fast else policy.dist(x)
             kl = float(old.kl(new).mean())
             entropy = float(new.entropy().mean())
         extra = {}

@@ -8,7 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from policylab.algos.dqn import dqn_loss, dqn_loss_grad
+from policylab.algos.dqn import dqn_loss
+from policylab.fast.dqn import dqn_loss_grad
 from policylab.nn import ActorCritic, fastmlp
 from policylab.nn.qnets import QNetwork, dense
 
