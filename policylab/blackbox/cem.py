@@ -78,7 +78,12 @@ class CEM:
     def ask(self) -> np.ndarray:
         """θ_i = μ + s_t ⊙ z_i, z_i ~ N(0, I): ``(popsize, dim)``."""
         s = sample_std(self.std, self.extra_std, self.iteration, self.extra_decay_time)
-        return self.mean + self.rng.standard_normal((self.popsize, self.dim)) * s
+        # μ + z ⊙ s computed in place on the draws: the same products and sums (IEEE + and ×
+        # commute), without two more (popsize, dim) temporaries
+        theta = self.rng.standard_normal((self.popsize, self.dim))
+        theta *= s
+        theta += self.mean
+        return theta
 
     def tell(self, candidates: np.ndarray, fitness: np.ndarray) -> None:
         """Refit (μ, σ) to the elite of ``candidates`` ``(n, dim)`` by ``fitness`` ``(n,)``."""

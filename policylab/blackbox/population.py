@@ -295,30 +295,35 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
     ep_len = np.zeros(N, dtype=np.int64)  # (N,)
     ep_disc = np.zeros(N) if gamma is not None else None  # (N,) Σ γ^t r_t
     env: VecEnv = venv
-    rows = np.arange(N)  # the copies `env` steps
+    # the copies `env` steps: every copy (a slice, so the per-step updates work on views, not
+    # gathers and scatters) until the env is split, then their indices
+    rows: slice | np.ndarray = slice(None)
     pos: np.ndarray | None = None  # where the held members' copies sit in `rows` (None: all)
+    held_at: slice | np.ndarray = rows  # the held members' copies in `active`
     act = np.empty(0)
-    while active.any():
-        held = active[rows] if pos is None else active[rows[pos]]
-        live = held.reshape(-1, k).any(axis=1)  # (R,) held members with a copy still playing
-        if 2 * int(live.sum()) <= len(live) and len(held) >= SUBSET_MIN_COPIES:
+    n_live = R = P  # held members with a copy still playing, and members held (R·k copies)
+    while n_live:
+        if 2 * n_live <= R and R * k >= SUBSET_MIN_COPIES:
             # most members have finished: act for the others only, and go on stepping only
             # their copies (same episodes, generators shared) where the env can split
-            keep = np.flatnonzero(live)
+            keep = np.flatnonzero(active[held_at].reshape(-1, k).any(axis=1))
             copies = (keep[:, None] * k + np.arange(k)).ravel()  # positions among the held
             pop.keep(keep)
+            R = len(keep)
             sub = env.subset(copies) if pos is None else None
             if sub is not None:
-                env, obs, rows = sub, obs[copies], rows[copies]
+                env, obs, rows = sub, obs[copies], np.arange(N)[rows][copies]
+                held_at = rows
             else:
                 pos = copies if pos is None else pos[copies]
+                held_at = np.arange(N)[rows][pos]
         if pos is None:
             act = pop.act(obs)
         else:  # finished copies repeat their last (valid) action; their steps do not count
             act = act.copy()
             act[pos] = pop.act(obs[pos])
         tr = env.step(act)
-        live_c = active[rows]
+        live_c = active[rows]  # a view while rows is a slice: read before `active` changes
         ep_ret[rows] += np.where(live_c, tr.rew, 0.0)
         if ep_disc is not None:  # γ^t with t the step's index in its episode
             ep_disc[rows] += np.where(live_c, tr.rew * np.power(gamma, ep_len[rows]), 0.0)
@@ -328,6 +333,8 @@ def evaluate_population(venv: VecEnv, policy: nn.Module, thetas: np.ndarray | Te
             done = done | (ep_len[rows] >= max_episode_steps)
         active[rows] &= ~done
         obs = tr.obs
+        held = active[held_at]
+        n_live = int(np.count_nonzero(held if k == 1 else held.reshape(-1, k).any(axis=1)))
     ep_ret, ep_len = ep_ret.reshape(P, k), ep_len.reshape(P, k)
     return PopulationResult(ep_ret.mean(axis=1), ep_ret, ep_len, int(ep_len.sum()),
                             None if ep_disc is None else ep_disc.reshape(P, k))

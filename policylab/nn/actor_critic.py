@@ -21,11 +21,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from policylab.errors import ConfigError, EnvError
 from policylab.nn import fastmlp
-from policylab.nn.heads import Distribution, make_head
+from policylab.nn.heads import _HALF_LOG_2PI, DiagGaussianHead, Distribution, make_head
 from policylab.nn.mlp import HIDDEN_GAIN, init_linear, make_activation, mlp
+
+_linear = F.linear
 
 VALUE_OUT_GAIN = 1.0
 """Orthogonal gain of the value output layer."""
@@ -188,9 +191,33 @@ class ActorCritic(nn.Module):
                 out = fastmlp.numpy_forward(self._actor_net, x.numpy())
                 if out is not None:  # None: not a plain MLP, or not on the CPU
                     return (*self.pi.sample_numpy(out), None)
+            if self.pi.__class__ is DiagGaussianHead:
+                layers = fastmlp._layers(self._actor_net)
+                if layers is not None:
+                    return self._act_logp_gaussian(x, layers)
             d = self.dist(obs)
             action = d.sample()
             return action, d.log_prob(action), None
+
+    def _act_logp_gaussian(self, x: Tensor, layers: list) -> tuple[Tensor, Tensor, None]:
+        """:meth:`act_logp`'s torch pass for a plain-MLP Gaussian policy without the module
+        calls and the distribution object: the same kernels on the same shapes in the same
+        order (``linear``, in-place activations, ``randn_like``, ``DiagGaussian``'s sample
+        and log-density ops), so the same bits — tested against the readable pass."""
+        h = x
+        for lin, act in layers:
+            h = _linear(h, lin.weight, lin.bias)
+            if act is nn.Tanh:
+                h = h.tanh_()
+            elif act is nn.ReLU:
+                h = h.relu_()
+        mean = h  # (B, d); the last layer is the head's mean
+        log_std = self.pi.log_std.expand_as(mean)
+        std = log_std.exp()
+        action = mean + std * torch.randn_like(mean)
+        z = (action - mean) / std
+        logp = (-0.5 * z.square() - log_std).sum(-1) - _HALF_LOG_2PI * mean.shape[-1]
+        return action, logp, None
 
     def act_value(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One no-grad pass for rollouts: ``(action, logp, value)``.
