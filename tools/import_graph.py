@@ -59,10 +59,6 @@ ALGORITHM_ON_ALGORITHM: dict[tuple[str, str], str] = {
     ("tnpg", "trpo"): "TNPG is TRPO's natural-gradient step without the line search",
     ("a3c", "a2c"): "A3C is A2C's loss with asynchronous workers",
     ("qprop", "trpo"): "Q-Prop's policy step is TRPO's, on a control-variate advantage",
-    ("rwr", "trpo"): "fit_critic / fit_recurrent_critic, a building block still in trpo.py: "
-                     "to move to data/ or optim/ (rwr.py is owned by the speed work)",
-    ("reps", "rwr"): "fit_policy, a building block still in rwr.py: to move beside the "
-                     "weighted-likelihood fit (reps.py and rwr.py are owned by the speed work)",
 }
 """Algorithm files that import another algorithm file: (importer, imported) → why."""
 

@@ -35,11 +35,11 @@ import numpy as np
 import scipy.optimize
 import torch
 
-from policylab.algos.rwr import fit_policy
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, discounted_returns
 from policylab.data.baselines import EpisodeClock, time_features
 from policylab.nn import ActorCritic
+from policylab.nn.fit import fit_policy
 from policylab.nn.score import GRAD_MODES, choose, numpy_dist
 from policylab.registry import register
 from policylab.run import Run

@@ -29,25 +29,18 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor
 
-from policylab.algos.trpo import fit_critic, fit_recurrent_critic
 from policylab.config import BaseConfig, in_range, one_of, positive
-from policylab.data import RolloutBuffer, collect, discounted_returns, minibatches
+from policylab.data import RolloutBuffer, collect, discounted_returns
 from policylab.data.baselines import RolloutLinearBaseline
 from policylab.data.sequence import (
     RecurrentState,
-    SequenceBatch,
     SequenceBuffer,
     collect_sequences,
-    sequence_minibatches,
 )
 from policylab.nn import ActorCritic
+from policylab.nn.fit import fit_critic, fit_policy, fit_recurrent_critic
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
-from policylab.nn.score import (
-    GRAD_MODES,
-    choose,
-    numpy_dist,
-    weighted_logp_backward,
-)
+from policylab.nn.score import GRAD_MODES, choose, numpy_dist
 from policylab.registry import register
 from policylab.run import Run
 
@@ -141,66 +134,11 @@ def rwr_weights(adv: Tensor, weighting: str = "shift", beta: float = 1.0) -> Ten
     return u * (len(u) / total) if total > 0 else torch.ones_like(adv)
 
 
-def weighted_nll(logp: Tensor, weights: Tensor) -> Tensor:
-    """−Σ u_t log π_θ(a_t|s_t) / Σ u_t, the weighted maximum-likelihood loss.  Shapes: (B,)."""
-    return -(weights * logp).sum() / weights.sum()
+# The loss −Σ u_t log π_θ(a_t|s_t) / Σ u_t (weighted_nll) and its fit by L-BFGS or Adam
+# (fit_policy) are policylab.nn.fit's, shared with REPS.
 
 
 # ----------------------------------------------------------------------------- update
-def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
-               weights: Tensor) -> float:
-    """Maximise the weighted log-likelihood of the batch: ``fit_iters`` L-BFGS iterations
-    (strong-Wolfe line search) or Adam epochs.  Returns the final loss.
-
-    Shapes: obs (B, *obs_shape), act (B, *act_shape), weights (B,).  For a recurrent policy
-    ``obs`` is the rollout's :class:`~policylab.data.sequence.SequenceBatch` of whole env
-    columns whose ``adv`` holds the weights; Adam then steps on groups of whole columns (at
-    most one column per minibatch).
-    """
-    params = policy.actor_parameters()
-    # the speed path: the same loss and gradient, the backward written out (policylab.nn.score)
-    closed = (not isinstance(obs, SequenceBatch)
-              and choose(getattr(cfg, "gradient", "autograd"), policy))
-    if cfg.optimizer == "lbfgs":
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.fit_iters,
-                                line_search_fn="strong_wolfe")
-        coef = weights / weights.sum()  # −Σ u_t log π_t / Σ u_t = −Σ c_t log π_t
-
-        def closure() -> Tensor:
-            opt.zero_grad(set_to_none=True)
-            if closed:
-                return torch.tensor(weighted_logp_backward(policy, obs, act, coef).loss)
-            loss = weighted_nll(policy.dist(obs).log_prob(act), weights)
-            loss.backward()
-            return loss
-
-        opt.step(closure)
-    else:
-        opt = torch.optim.Adam(params, lr=cfg.learning_rate)
-        for _ in range(cfg.fit_iters):
-            if isinstance(obs, SequenceBatch):  # recurrent: groups of whole env columns
-                n_mb = min(obs.obs.shape[1], -(-len(weights) // cfg.batch_size))
-                for mb in sequence_minibatches(obs, n_mb):
-                    b = mb.flat()
-                    loss = weighted_nll(policy.dist(mb).log_prob(b.act), b.adv)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                continue
-            for idx in minibatches(len(weights), cfg.batch_size):
-                opt.zero_grad(set_to_none=True)
-                if closed:
-                    w = weights[idx]
-                    weighted_logp_backward(policy, obs[idx], act[idx], w / w.sum())
-                else:
-                    loss = weighted_nll(policy.dist(obs[idx]).log_prob(act[idx]), weights[idx])
-                    loss.backward()
-                opt.step()
-    with torch.no_grad():
-        dist = numpy_dist(policy, obs) if closed else policy.dist(obs)
-        return float(weighted_nll(dist.log_prob(act), weights))
-
-
 def build_policy(cfg: Config, observation_space, action_space) -> ActorCritic:
     if cfg.policy != "mlp":
         return build_recurrent(cfg, observation_space, action_space,

@@ -31,12 +31,13 @@ import torch
 from torch import Tensor
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
-from policylab.data import RolloutBuffer, explained_variance, minibatches, normalize
+from policylab.data import RolloutBuffer, explained_variance, normalize
 from policylab.data.baselines import RolloutLinearBaseline, collect_gae
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences_gae
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic, Distribution
 from policylab.nn.fisher import FVP_MODES, choose_fvp
+from policylab.nn.fit import fit_critic, fit_recurrent_critic, value_loss
 from policylab.nn.mlp import ACTIVATIONS
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
 from policylab.optim.trust_region import (
@@ -176,9 +177,8 @@ def fisher_rows(obs: Tensor, fraction: float) -> Tensor:
     return obs[idx]
 
 
-def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
-    """½ E[(V_φ(s) − V^targ)²].  Shapes: value, v_target ``(B,)``."""
-    return 0.5 * (value - v_target).square().mean()
+# The critic's loss ½ E[(V_φ(s) − V^targ)²] (value_loss) and its minibatch fit (fit_critic,
+# fit_recurrent_critic) are policylab.nn.fit's, shared with TNPG, Q-Prop and RWR.
 
 
 # ----------------------------------------------------------------------------- update
@@ -258,39 +258,6 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
             "backtracks": float(n_backtracks),
             "accepted": float(accepted),
         }
-
-
-def fit_critic(policy: ActorCritic, opt: torch.optim.Optimizer, obs: Tensor, v_target: Tensor,
-               epochs: int, num_minibatches: int) -> float:
-    """Regress V_φ on the targets with ``epochs`` passes of minibatch Adam; returns the mean
-    ½ (V − V^targ)² over all minibatches.  Shapes: obs ``(B, *obs_shape)``, v_target ``(B,)``."""
-    n = obs.shape[0]
-    batch_size = max(n // num_minibatches, 1)
-    total, steps = 0.0, 0
-    for _epoch in range(epochs):
-        for idx in minibatches(n, batch_size):
-            v_loss = value_loss(policy.value(obs[idx]), v_target[idx])
-            opt.zero_grad(set_to_none=True)
-            v_loss.backward()
-            opt.step()
-            total, steps = total + float(v_loss.detach()), steps + 1
-    return total / max(steps, 1)
-
-
-def fit_recurrent_critic(policy, opt: torch.optim.Optimizer, buf: SequenceBuffer, epochs: int,
-                         num_minibatches: int) -> float:
-    """:func:`fit_critic` for a recurrent critic: minibatches of whole env columns (pieces of
-    columns, each from its stored critic carry, when there are more minibatches than columns),
-    back-propagating through the recurrence."""
-    total, steps = 0.0, 0
-    for _epoch in range(epochs):
-        for mb in buf.minibatches_seq(num_minibatches):
-            v_loss = value_loss(policy.value(mb), mb.flat().v_target)
-            opt.zero_grad(set_to_none=True)
-            v_loss.backward()
-            opt.step()
-            total, steps = total + float(v_loss.detach()), steps + 1
-    return total / max(steps, 1)
 
 
 def update(cfg: Config, policy: ActorCritic, vf_opt: torch.optim.Optimizer | None,

@@ -79,6 +79,26 @@ def test_each_rule_can_fail(edges) -> None:
     # one selection line is fine
     assert "algos/sac.py" not in problems(_edge("policylab.algos.sac", "policylab.nn.fisher"))
     # an exception that is no longer needed is named too
-    kept = [e for e in edges if not (e.source == "policylab.algos.reps"
-                                     and e.target == "policylab.algos.rwr")]
-    assert "lists reps -> rwr, which no longer happens" in "\n".join(graph.check(kept))
+    kept = [e for e in edges if not (e.source == "policylab.algos.tnpg"
+                                     and e.target == "policylab.algos.trpo")]
+    assert "lists tnpg -> trpo, which no longer happens" in "\n".join(graph.check(kept))
+
+
+def test_a_speed_path_exception_that_is_not_needed_is_named(edges, monkeypatch) -> None:
+    monkeypatch.setitem(graph.FAST_PATH_EXCEPTIONS, "ppo", "a stale entry")
+    assert "algos/ppo.py now keeps the speed-path rule" in "\n".join(graph.check(edges))
+
+
+def test_algorithm_files_reach_fast_through_one_line(edges) -> None:
+    """The moves of issue 24 stay made: PPO and DQN reach policylab/fast/ through choose_step,
+    RWR and REPS take their fits from nn/fit, not from another algorithm's file."""
+    pairs = {(e.source, e.target): e for e in edges}
+    for algo in ("ppo", "dqn"):
+        e = pairs[(f"policylab.algos.{algo}", f"policylab.fast.{algo}")]
+        assert e.names == ("choose_step",) and not e.lazy
+    assert ("policylab.algos.rwr", "policylab.nn.fit") in pairs
+    assert ("policylab.algos.reps", "policylab.nn.fit") in pairs
+    assert graph.layer_of("policylab.fast.ppo") == "fast"
+    # a fast/ module reaching up into an algorithm file is a layering error
+    assert "(layer fast, line 10) imports policylab.algos.ppo" in "\n".join(graph.check(
+        [*edges, _edge("policylab.fast.ppo", "policylab.algos.ppo")]))

@@ -9,7 +9,8 @@ import scipy.optimize
 import torch
 
 from policylab.algos.reps import reps_dual, solve_dual, standardized_features
-from policylab.algos.rwr import rwr_weights, weighted_nll
+from policylab.algos.rwr import rwr_weights
+from policylab.nn.fit import weighted_nll
 
 
 def _batch(seed: int = 0, B: int = 500, k: int = 6):
