@@ -12,6 +12,13 @@ rollout storage around it), baseline fit (the linear baseline's ridge fits), boo
 ask/tell) — and what one run and the suite cost at that speed (``--seeds`` runs per cell, on
 ``--workers`` cores).
 
+CEM's steps/s is its floor at full-length episodes — one generation of ask, the batched
+population rollout of every member for the horizon (episodes kept going past their end) and
+tell, timed — since a run spends nearly all of its 25 M steps there once its candidates
+balance; the timed first iterations (episodes of a few dozen steps, where a generation's ask
+and env reset outweigh its steps) are printed beside it. The sampling split counts
+``collect`` wherever it is called from (``collect_gae`` imports it at call time).
+
 DDPG is timed with updates from its first step (``learning_starts=0``), so its figure is the
 cost of the 190,000 of its 200,000 steps that update. CMA-ES at the paper's 100-50-25 policy
 (6,852 parameters on Cart-Pole) also gets its own split — ``ask`` (drawing the candidates:
@@ -107,6 +114,9 @@ class Split:
             for name in ("fit_critic", "fit_recurrent_critic"):
                 if hasattr(mod, name):
                     self.wrap(mod, name, "baseline")
+        # callers that import at call time (collect_gae: TRPO, TNPG) find the wrapped ones
+        self.wrap(rollout, "collect", "sampling")
+        self.wrap(sequence, "collect_sequences", "sampling")
         self.wrap(population, "evaluate_population", "sampling")
         self.wrap(DeterministicActor, "act", "sampling")
         self.wrap(RandomPolicy, "act_block", "sampling")
@@ -191,7 +201,60 @@ def measure(protocol: Any, task: str, algo: str, iterations: int,
     row.parts["update"] = row.cpu - sum(v for k, v in split.total.items() if k != "update")
     if algo == "cmaes":
         row.extra = _cma_eigh(agent, cma_parts, row, int(opts.get("max_episode_steps") or 500))
+    if algo == "cem":
+        row.extra = _cem_floor(agent, opts, row, int(opts.get("max_episode_steps") or 500))
     return row
+
+
+def _cem_floor(agent: Any, opts: dict[str, Any], row: Row, horizon: int) -> dict[str, float]:
+    """CEM at full-length episodes, where a run spends nearly all of its steps once its
+    candidates balance (the timed first iterations play episodes of a few dozen steps, each
+    generation then costs its ask and env reset more than its steps): one generation — ask,
+    one batched population rollout of every member for ``horizon`` steps (episodes are kept
+    going past their end: only the cost is wanted), tell — timed."""
+    from policylab.blackbox.cem import CEM
+    from policylab.blackbox.params import ParamView
+    from policylab.blackbox.population import evaluate_population, make_population_env
+
+    policy = agent.policy
+    popsize, k = int(opts["popsize"]), int(opts.get("episodes_per_member", 1))
+    es = CEM(ParamView(policy).get(), init_std=float(opts["init_std"]), popsize=popsize,
+             elite_frac=float(opts["elite_frac"]), extra_std=float(opts["extra_std"]),
+             extra_decay_time=float(opts["extra_decay_time"]), rng=np.random.default_rng(0))
+    venv = make_population_env(agent.env_id or agent.env_factory, popsize * k, 0)
+    step, env_s = venv.step, [0.0]
+
+    def endless(actions: np.ndarray) -> Any:
+        t = time.process_time()
+        tr = step(actions)
+        env_s[0] += time.process_time() - t
+        return tr._replace(terminated=np.zeros_like(tr.terminated),
+                           truncated=np.zeros_like(tr.truncated))
+
+    venv.step = endless
+    gamma = float(opts["gamma"]) if opts.get("fitness") == "discounted" else None
+    evaluate_population(venv, policy, es.ask(), k, 0, horizon, gamma)  # warm-up
+    gens, t_update, t_eval = 3, 0.0, 0.0
+    env_s[0] = 0.0
+    steps = 0
+    for g in range(gens):
+        t = time.process_time()
+        thetas = es.ask()
+        t_update += time.process_time() - t
+        t = time.process_time()
+        res = evaluate_population(venv, policy, thetas, k, g + 1, horizon, gamma)
+        t_eval += time.process_time() - t
+        steps += res.steps
+        t = time.process_time()
+        es.tell(thetas, res.fitness("discounted" if gamma is not None else "undiscounted"))
+        t_update += time.process_time() - t
+    venv.close()
+    measured = row.sps
+    row.cpu, row.steps = t_update + t_eval, steps
+    row.parts = {"env": env_s[0], "sampling": t_eval - env_s[0], "update": t_update,
+                 "baseline": 0.0, "bookkeeping": 0.0}
+    row.note = "at full-length episodes (a run's floor)"
+    return {"measured_sps": measured, "popsize": popsize, "generations": gens}
 
 
 _CMA_PATCH: list[tuple[Any, str, Any]] = []
@@ -307,7 +370,11 @@ def report(rows: list[Row], seeds: int, workers: int) -> None:
         print(f"{r.task:34s} {r.algo:9s} {r.sps:9.0f}  {parts}  {_fmt_time(r.run_seconds):>9s}")
         total += seeds * r.run_seconds
         by_algo[r.algo] = by_algo.get(r.algo, 0.0) + seeds * r.run_seconds
-        if r.extra:
+        if r.extra and r.algo == "cem":
+            print(f"    cem popsize {r.extra['popsize']:.0f}: steps/s and per run {r.note}; "
+                  f"the timed first iterations (short episodes): "
+                  f"{r.extra['measured_sps']:.0f} steps/s")
+        elif r.extra:
             e = r.extra
             print(f"    cmaes N={e['dim']:.0f}, popsize {e['popsize']:.0f}: a generation's ask "
                   f"{e['ask_s']:.2f} s + tell {e['tell_s']:.2f} s; one eigh {e['eigh_s']:.1f} s "
@@ -336,8 +403,8 @@ def write_speeds(rows: list[Row], path: Path = SPEEDS) -> None:
     lines = [f"  paper:                                  # 50,000 steps per iteration = 100 "
              f"copies x 500; benchmarks/paper_costs.py, {stamp}",
              f"    # CPU time pinned to one core, load average {os.getloadavg()[0]:.0f} when "
-             "written; cmaes: a run's floor (full-length episodes, the lazy eigendecompositions "
-             "spread over their gap); ddpg: the steps that update"]
+             "written; cem, cmaes: a run's floor (full-length episodes; cmaes: the lazy "
+             "eigendecompositions spread over their gap); ddpg: the steps that update"]
     for algo in [a for a in COLUMNS if a in paper] + [a for a in paper if a not in COLUMNS]:
         items = ", ".join(f"{t}: {v}" for t, v in sorted(paper[algo].items()))
         lines.append(f"    {algo}: {{{items}}}")
