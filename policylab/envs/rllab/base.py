@@ -317,7 +317,53 @@ class RllabVectorEnv(NativeVectorEnv):
         raise NotImplementedError
 
 
-class RllabSingleEnv(gym.Env):
+class VectorCopyEnv(gym.Env):
+    """Copy 0 of a native vector env as a plain ``gymnasium.Env``: the part the rllab single
+    envs share (:class:`RllabSingleEnv` here, ``RllabMujocoEnv`` in ``mujoco_vec.py``): the
+    render modes, the vector env drawing ``rgb_array`` frames underneath, the ``human`` window,
+    :meth:`render` and :meth:`close`. Subclasses call :meth:`_attach` once ``self.venv`` exists
+    and may override :meth:`_frame`."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
+                                          "render_fps": 20}
+    venv: Any
+
+    def _check_render_mode(self, name: str, render_mode: str | None) -> str | None:
+        """Refuse an unknown mode (one sentence); the vector env renders for either mode."""
+        self.render_mode = check_render_mode(name, render_mode, self.metadata["render_modes"])
+        return None if render_mode is None else "rgb_array"
+
+    def _attach(self, window_title: str) -> None:
+        """Spaces and frame rate from ``self.venv``; a window for ``render_mode='human'``."""
+        self.metadata = {**self.metadata, "render_fps": self.venv.metadata["render_fps"]}
+        self.observation_space = self.venv.single_observation_space
+        self.action_space = self.venv.single_action_space
+        self._window = Window(window_title) if self.render_mode == "human" else None
+
+    def _frame(self) -> np.ndarray:
+        return self.venv.render_copy(0)
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the current ``(H, W, 3)`` uint8 frame; ``human``: show it."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with "
+                            "render_mode='rgb_array' or 'human'")
+            return None
+        if self.venv.rngs is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        frame = self._frame()
+        if self._window is None:
+            return frame
+        self._window.show(frame, self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+        self.venv.close()
+
+
+class RllabSingleEnv(VectorCopyEnv):
     """One copy of a native rllab task as a plain ``gymnasium.Env`` (the registered entry point).
 
     Copy 0 of the vector env underneath: ``reset(seed=s)`` replays copy ``i`` of a vector env
@@ -325,21 +371,15 @@ class RllabSingleEnv(gym.Env):
     the state the vector env already reset to, so the draws follow the same stream.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
-                                          "render_fps": 20}
-
     def __init__(self, vector_cls: type[RllabVectorEnv], render_mode: str | None = None,
                  **kwargs: Any) -> None:
         kwargs.pop("max_episode_steps", None)  # gym.make adds the TimeLimit wrapper itself
-        self.render_mode = check_render_mode(vector_cls.__name__.replace("VectorEnv", "Env"),
-                                             render_mode, self.metadata["render_modes"])
-        self.venv = vector_cls(num_envs=1, max_episode_steps=None,
-                               render_mode=None if render_mode is None else "rgb_array", **kwargs)
-        self.metadata = {**self.metadata, "render_fps": self.venv.metadata["render_fps"]}
-        self.observation_space = self.venv.single_observation_space
-        self.action_space = self.venv.single_action_space
+        venv_mode = self._check_render_mode(vector_cls.__name__.replace("VectorEnv", "Env"),
+                                            render_mode)
+        self.venv = vector_cls(num_envs=1, max_episode_steps=None, render_mode=venv_mode,
+                               **kwargs)
+        self._attach(vector_cls.__name__)
         self._pending: np.ndarray | None = None  # reset obs the vector env already drew
-        self._window = Window(f"{vector_cls.__name__}") if render_mode == "human" else None
         self._final_frame: np.ndarray | None = None  # the terminal state's picture
 
     @property
@@ -407,21 +447,5 @@ class RllabSingleEnv(gym.Env):
         venv.set_state_arrays(*after)
         return frame
 
-    def render(self) -> np.ndarray | None:
-        """``rgb_array``: the current ``(H, W, 3)`` uint8 frame; ``human``: show it."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; make the env with "
-                            "render_mode='rgb_array' or 'human'")
-            return None
-        if self.venv.rngs is None:
-            raise gym.error.ResetNeeded("call reset() before render()")
-        frame = self._final_frame if self._final_frame is not None else self.venv.render_copy(0)
-        if self._window is None:
-            return frame
-        self._window.show(frame, self.metadata["render_fps"])
-        return None
-
-    def close(self) -> None:
-        if self._window is not None:
-            self._window.close()
-        self.venv.close()
+    def _frame(self) -> np.ndarray:
+        return self._final_frame if self._final_frame is not None else self.venv.render_copy(0)

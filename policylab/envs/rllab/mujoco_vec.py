@@ -41,7 +41,8 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 
 from policylab.envs.classic import NativeVectorEnv
-from policylab.envs.render import Window, check_render_mode, mujoco_renderer, pick_gl_backend
+from policylab.envs.render import mujoco_renderer, pick_gl_backend
+from policylab.envs.rllab.base import VectorCopyEnv
 from policylab.errors import EnvError
 
 
@@ -597,7 +598,7 @@ class MujocoVectorEnv(NativeVectorEnv):
         return new
 
 
-class RllabMujocoEnv(gym.Env):
+class RllabMujocoEnv(VectorCopyEnv):
     """One copy of a :class:`MujocoVectorEnv` as a plain ``gymnasium.Env`` (no autoreset).
 
     It replays copy ``i`` of the vector env when reset with ``seed + i``, episode after episode:
@@ -605,20 +606,13 @@ class RllabMujocoEnv(gym.Env):
     Subclasses set ``vector_class``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
-                                          "render_fps": 20}
     vector_class: ClassVar[type[MujocoVectorEnv]]
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
-        self.render_mode = check_render_mode(type(self).__name__, render_mode,
-                                             self.metadata["render_modes"])
+        venv_mode = self._check_render_mode(type(self).__name__, render_mode)
         self.venv = self.vector_class(num_envs=1, max_episode_steps=None, autoreset=False,
-                                      render_mode=None if render_mode is None else "rgb_array",
-                                      **kwargs)
-        self.metadata = {**self.metadata, "render_fps": self.venv.metadata["render_fps"]}
-        self.observation_space = self.venv.single_observation_space
-        self.action_space = self.venv.single_action_space
-        self._window = Window(type(self).__name__) if render_mode == "human" else None
+                                      render_mode=venv_mode, **kwargs)
+        self._attach(type(self).__name__)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -636,25 +630,6 @@ class RllabMujocoEnv(gym.Env):
         if self._window is not None:
             self.render()
         return obs[0].copy(), float(rew[0]), bool(terminated[0]), False, {}
-
-    def render(self) -> np.ndarray | None:
-        """``rgb_array``: the current ``(H, W, 3)`` uint8 frame; ``human``: show it."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; make the env with "
-                            "render_mode='rgb_array' or 'human'")
-            return None
-        if self.venv.rngs is None:
-            raise gym.error.ResetNeeded("call reset() before render()")
-        frame = self.venv.render_copy(0)
-        if self._window is None:
-            return frame
-        self._window.show(frame, self.metadata["render_fps"])
-        return None
-
-    def close(self) -> None:
-        if self._window is not None:
-            self._window.close()
-        self.venv.close()
 
     @property
     def data(self) -> Any:
