@@ -36,12 +36,12 @@ from policylab.data import (
     collect,
     discounted_returns,
     explained_variance,
-    minibatches,
     normalize,
 )
 from policylab.data.baselines import RolloutLinearBaseline
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences
 from policylab.nn import ActorCritic
+from policylab.nn.fit import fit_critic, fit_recurrent_critic
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
 from policylab.nn.score import (
     GRAD_MODES,
@@ -139,9 +139,8 @@ def reinforce_loss(logp: Tensor, returns: Tensor, baseline: Tensor | float = 0.0
     return -weighted.mean()
 
 
-def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
-    """½ E[(V(s_t) − Ĝ_t)²], the critic's regression loss.  Shapes: (B,)."""
-    return 0.5 * ((value - v_target) ** 2).mean()
+# The critic's regression loss ½ E[(V(s_t) − Ĝ_t)²] (value_loss) and its minibatch fit
+# (fit_critic, fit_recurrent_critic) are policylab.nn.fit's, shared with TRPO and RWR.
 
 
 # ----------------------------------------------------------------------------- update
@@ -179,20 +178,10 @@ def update(cfg: Config, policy: ActorCritic, opt: torch.optim.Optimizer,
     stats = {"pg_loss": pg_loss_v, "entropy": entropy_v, "approx_kl": approx_kl.item()}
     if vf_opt is not None and recurrent:
         # groups of whole env columns (or of pieces of them) of about vf_batch_size steps
-        n_mb = -(-b.obs.shape[0] // cfg.vf_batch_size)
-        for _ in range(cfg.vf_iters):
-            for mb in buf.minibatches_seq(n_mb):
-                v_loss = value_loss(policy.value(mb), mb.flat().v_target)
-                vf_opt.zero_grad(set_to_none=True)
-                v_loss.backward()
-                vf_opt.step()
+        fit_recurrent_critic(policy, vf_opt, buf, cfg.vf_iters,
+                             -(-b.obs.shape[0] // cfg.vf_batch_size))
     elif vf_opt is not None:
-        for _ in range(cfg.vf_iters):
-            for idx in minibatches(b.obs.shape[0], cfg.vf_batch_size):
-                v_loss = value_loss(policy.value(b.obs[idx]), b.v_target[idx])
-                vf_opt.zero_grad(set_to_none=True)
-                v_loss.backward()
-                vf_opt.step()
+        fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters, batch_size=cfg.vf_batch_size)
     return stats
 
 

@@ -3,7 +3,7 @@
 Building blocks that several algorithms share (docs/architecture.md):
 
 - :func:`fit_critic` / :func:`fit_recurrent_critic`: ``epochs`` passes of minibatch steps on
-  ½ E[(V_φ(s) − V^targ)²] (:func:`value_loss`): TRPO, TNPG, Q-Prop and RWR's critic;
+  ½ E[(V_φ(s) − V^targ)²] (:func:`value_loss`): the critic of TRPO, TNPG, Q-Prop, RWR and REINFORCE;
 - :func:`fit_policy`: maximise the weighted log-likelihood −Σ u_t log π_θ(a_t|s_t) / Σ u_t
   (:func:`weighted_nll`) with L-BFGS or Adam: RWR's update and REPS's policy fit. The
   closed-form gradient of :mod:`policylab.nn.score` runs where it applies (the same loss and
@@ -34,11 +34,14 @@ def weighted_nll(logp: Tensor, weights: Tensor) -> Tensor:
 
 
 def fit_critic(policy: ActorCritic, opt: torch.optim.Optimizer, obs: Tensor, v_target: Tensor,
-               epochs: int, num_minibatches: int) -> float:
+               epochs: int, num_minibatches: int = 1, *, batch_size: int | None = None) -> float:
     """Regress V_φ on the targets with ``epochs`` passes of minibatch Adam; returns the mean
-    ½ (V − V^targ)² over all minibatches.  Shapes: obs ``(B, *obs_shape)``, v_target ``(B,)``."""
+    ½ (V − V^targ)² over all minibatches.  Minibatches of ``batch_size`` rows (the last one
+    smaller), by default ``B // num_minibatches``.
+    Shapes: obs ``(B, *obs_shape)``, v_target ``(B,)``."""
     n = obs.shape[0]
-    batch_size = max(n // num_minibatches, 1)
+    if batch_size is None:
+        batch_size = max(n // num_minibatches, 1)
     total, steps = 0.0, 0
     for _epoch in range(epochs):
         for idx in minibatches(n, batch_size):

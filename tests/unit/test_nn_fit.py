@@ -41,6 +41,26 @@ def test_fit_critic_returns_the_mean_loss_before_each_step() -> None:
         assert float(value_loss(policy.value(obs), v_target)) < before
 
 
+@pytest.mark.parametrize("kw,steps", [(dict(num_minibatches=4), 8),
+                                      (dict(batch_size=100), 6),  # 100 + 100 + 56 rows
+                                      (dict(num_minibatches=4, batch_size=256), 2)])
+def test_fit_critic_takes_a_step_per_minibatch(kw: dict, steps: int) -> None:
+    torch.manual_seed(0)
+    policy = ActorCritic(BOX3, BOX3, hidden=(4,))
+    obs, v_target = _regression()
+    opt = torch.optim.SGD(policy.v.parameters(), lr=1e-3)
+    sizes: list[int] = []
+    value = policy.value
+
+    def counted(x: torch.Tensor) -> torch.Tensor:
+        sizes.append(x.shape[0])
+        return value(x)
+
+    policy.value = counted  # type: ignore[method-assign]
+    fit_critic(policy, opt, obs, v_target, epochs=2, **kw)
+    assert len(sizes) == steps and sum(sizes) == 2 * 256
+
+
 def test_fit_critic_fits_a_linear_target() -> None:
     torch.manual_seed(1)
     policy = ActorCritic(BOX3, BOX3, hidden=(32,))
