@@ -19,7 +19,7 @@ import torch
 from policylab import __version__, registry
 from policylab import checkpoint as ckpt
 from policylab.config import BaseConfig, build_config, to_jsonable
-from policylab.envs import make_vec
+from policylab.envs import atari, make_vec
 from policylab.envs.spaces import space_from_json, space_to_json
 from policylab.errors import CheckpointError, ConfigError, EnvError
 from policylab.nn.recurrent import is_recurrent
@@ -164,6 +164,7 @@ class Agent:
         n = int(num_envs or min(n_episodes, 16))
         venv = make_vec(target, num_envs=n, seed=self.seed + 10_000 if seed is None else seed,
                         rescale_actions=True)
+        atari.configure(venv, self.config)  # Atari: FIRE after a lost life as in training
         quota = np.full(n, n_episodes // n)
         quota[: n_episodes % n] += 1
         done_count = np.zeros(n, dtype=int)

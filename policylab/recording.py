@@ -6,6 +6,12 @@ Generic over any environment that draws ``rgb_array`` frames: the episode runs t
 it has one) or its env's ``render()`` returns for that copy.
 The vector env resets a finished copy within its final step, so the last frame is the state
 before that step.
+
+Atari ids are the exception: ale-py's ``AtariVectorEnv`` draws no frame, so the episode runs
+through one Gymnasium game with the training preprocessing
+(:func:`~policylab.envs.atari.make_recording_env`: the agent sees the same ``(4, 84, 84)``
+stacks as in training) and the GIF shows the game's own screen, one frame per agent step
+(``frame_skip`` emulator frames, 15 per second of game time at the default skip of 4).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from policylab.envs import make_vec
+from policylab.envs import atari, make_vec
 from policylab.envs.render import write_gif
 from policylab.errors import EnvError
 from policylab.nn.recurrent import is_recurrent
@@ -73,10 +79,16 @@ def record_episode(agent: Any, env: Any = None, seed: int | None = None,
         raise EnvError("recording needs a registered env id (it makes the env with "
                        "render_mode='rgb_array'); pass env='<id>'")
     seed = agent.seed + 10_000 if seed is None else seed
-    venv = make_vec(target, num_envs=1, seed=seed, rescale_actions=True, render_mode="rgb_array")
+    if atari.is_atari_id(target):  # AtariVectorEnv draws nothing: one rendering game instead
+        game = atari.make_recording_env(target, agent.config)
+        venv = make_vec(game, num_envs=1, seed=seed, rescale_actions=True)
+        fps = atari.FRAME_RATE / atari.DEFAULTS["frame_skip"]
+    else:
+        venv = make_vec(target, num_envs=1, seed=seed, rescale_actions=True,
+                        render_mode="rgb_array")
+        fps = float(getattr(getattr(venv.unwrapped.backend, "env", None), "metadata",
+                            {}).get("render_fps") or DEFAULT_FPS)
     backend = venv.unwrapped.backend
-    fps = float(getattr(getattr(backend, "env", None), "metadata", {}).get("render_fps")
-                or DEFAULT_FPS)
     recurrent = is_recurrent(agent.policy)
     ret, steps = float("nan"), 0
     try:

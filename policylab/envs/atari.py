@@ -8,7 +8,9 @@ Two paths give the same preprocessed observations, uint8 stacks ``(4, 84, 84)``:
   ``FrameStackObservation`` around the game (what ``make_env`` returns for an Atari id).
 
 The preprocessing (Mnih et al. 2015; Machado et al. 2018 for the v5 protocol): up to
-``noop_max`` no-ops at reset, FIRE pressed once at reset in games that need it, every action
+``noop_max`` no-ops at reset, FIRE pressed once at reset in games that need it (and, by default
+when a lost life ends the learner's episode, in place of the next action after each lost life:
+``fire_on_life_loss``), every action
 repeated for ``frame_skip = 4`` emulator frames with the max over the last two, 84 × 84 grayscale
 (INTER_AREA), the last ``stack = 4`` frames stacked (zeros before the first). Sticky actions and
 the episode cap come from the id: ``ALE/<Game>-v5`` repeats the previous action with
@@ -35,8 +37,9 @@ import numpy as np
 from policylab.envs.vector import Transition, VecEnv
 from policylab.errors import EnvError
 
-__all__ = ["AtariBackend", "AtariVecEnv", "DEFAULTS", "configure", "game_of", "is_atari_id",
-           "make_atari_env", "make_atari_vec"]
+__all__ = ["AtariBackend", "AtariVecEnv", "DEFAULTS", "FRAME_RATE", "FireOnLifeLoss", "configure",
+           "fires_on_life_loss", "game_of", "is_atari_id", "make_atari_env", "make_atari_vec",
+           "make_recording_env"]
 
 DEFAULTS: dict[str, Any] = {
     "noop_max": 30,
@@ -44,9 +47,20 @@ DEFAULTS: dict[str, Any] = {
     "screen_size": 84,
     "stack": 4,
     "fire_reset": True,
+    "fire_on_life_loss": None,
 }
 """Preprocessing defaults shared by both paths (AtariVectorEnv's constructor defaults; the
-Nature DQN's and SB3's AtariWrapper's too: 30 no-ops, skip 4, 84 × 84, 4 frames)."""
+Nature DQN's and SB3's AtariWrapper's too: 30 no-ops, skip 4, 84 × 84, 4 frames).
+
+``fire_on_life_loss``: after a lost life (the game going on), the copy's next step presses FIRE
+instead of the agent's action, in games with a FIRE action. None (the default) does so exactly
+when a lost life ends the learner's episode (``terminal_on_life_loss``): SB3's AtariWrapper and
+CleanRL's Atari scripts put FireResetEnv above EpisodicLifeEnv, so FIRE comes with every
+learner reset -- each lost life with episodic life, only the game's start without. The single
+env path has no learner signal, so None is False there."""
+
+FRAME_RATE = 60.0
+"""The Atari 2600's (NTSC) frames per second; one agent step is ``frame_skip`` of them."""
 
 _ATARI_ENTRY = "ale_py.env:AtariEnv"
 _LOOKS_ATARI = re.compile(r"^(ALE/\w+-v5|\w+(NoFrameskip)?-v[04]|\w+(Deterministic)?-v[04])$")
@@ -136,7 +150,8 @@ class AtariBackend:
     def __init__(self, game: str, num_envs: int, *, repeat_action_probability: float,
                  max_episode_frames: int, full_action_space: bool, noop_max: int,
                  frame_skip: int, screen_size: int, stack: int, fire_reset: bool,
-                 num_threads: int = 0) -> None:
+                 fire_on_life_loss: bool | None = None, num_threads: int = 0) -> None:
+        from ale_py import Action
         from ale_py.vector_env import AtariVectorEnv
 
         self.options = {"game": game, "repeat_action_probability": repeat_action_probability,
@@ -156,6 +171,10 @@ class AtariBackend:
             maxpool=True, noop_max=noop_max, episodic_life=False, life_loss_info=False,
             reward_clipping=False, use_fire_reset=fire_reset)
         self.num_envs = int(num_envs)
+        actions = list(self.env.ale.get_action_set())
+        self.fire_action = actions.index(Action.FIRE) if Action.FIRE in actions else None
+        """FIRE's index in the game's action set (None where the game has none)."""
+        self.fire_on_life_loss = fire_on_life_loss
         self.single_observation_space = self.env.single_observation_space
         self.single_action_space = self.env.single_action_space
         self.lives = np.zeros(self.num_envs, dtype=np.int64)
@@ -203,7 +222,20 @@ class AtariVecEnv(VecEnv):
     clip_reward: bool = True
     terminal_on_life_loss: bool = False
 
+    @property
+    def fires_on_life_loss(self) -> bool:
+        """Whether a copy's next step after a lost life presses FIRE (see :data:`DEFAULTS`)."""
+        b = self._backend
+        if b.fire_action is None:
+            return False
+        return self.terminal_on_life_loss if b.fire_on_life_loss is None else b.fire_on_life_loss
+
     def step(self, actions: np.ndarray) -> Transition:
+        lost = self._backend.life_lost
+        if lost.any() and self.fires_on_life_loss:
+            # the vector env steps every copy at once, so FIRE takes the copy's next step
+            actions = np.array(actions, copy=True)
+            actions[lost] = self._backend.fire_action
         tr = super().step(actions)
         rew, terminated = tr.rew, tr.terminated
         if self.clip_reward:
@@ -224,8 +256,8 @@ def make_atari_vec(env_id: str, num_envs: int = 1, seed: int | None = None, *,
 
     ``repeat_action_probability`` and ``max_episode_frames`` default to the id's registration
     (v5: 0.25 and 108,000; NoFrameskip-v4: 0.0 and 108,000); ``preprocessing`` overrides
-    :data:`DEFAULTS` (``noop_max``, ``frame_skip``, ``screen_size``, ``stack``, ``fire_reset``).
-    ``num_threads`` 0 lets ale-py pick.
+    :data:`DEFAULTS` (``noop_max``, ``frame_skip``, ``screen_size``, ``stack``, ``fire_reset``,
+    ``fire_on_life_loss``). ``num_threads`` 0 lets ale-py pick.
     """
     game, p, frames, full = _options(env_id, repeat_action_probability, max_episode_frames)
     opts = _preprocessing(preprocessing)
@@ -244,11 +276,26 @@ def _preprocessing(options: dict[str, Any]) -> dict[str, Any]:
 
 def configure(venv: Any, cfg: Any) -> None:
     """Set the learner's signal of an Atari env from a Config's ``clip_reward`` and
-    ``terminal_on_life_loss`` (no effect on other envs; ``venv`` may be wrapped)."""
+    ``terminal_on_life_loss`` (no effect on other envs; ``venv`` may be wrapped). The latter
+    also decides ``fire_on_life_loss`` where the env left it None; a Config that has a
+    ``fire_on_life_loss`` field sets it outright."""
     inner = getattr(venv, "unwrapped", venv)
     if isinstance(inner, AtariVecEnv):
         inner.clip_reward = bool(getattr(cfg, "clip_reward", True))
         inner.terminal_on_life_loss = bool(getattr(cfg, "terminal_on_life_loss", False))
+        if getattr(cfg, "fire_on_life_loss", None) is not None:
+            inner.backend.fire_on_life_loss = bool(cfg.fire_on_life_loss)
+
+
+def fires_on_life_loss(cfg: Any, option: bool | None = None) -> bool:
+    """Whether an env made for a run with Config ``cfg`` presses FIRE after a lost life (games
+    with FIRE): ``option`` where given, else the Config's own field, else its
+    ``terminal_on_life_loss`` (the rule of :data:`DEFAULTS`)."""
+    if option is None:
+        option = getattr(cfg, "fire_on_life_loss", None)
+    if option is None:
+        option = getattr(cfg, "terminal_on_life_loss", False)
+    return bool(option)
 
 
 # ---------------------------------------------------------------------------- single env path
@@ -269,12 +316,39 @@ class FireReset(gym.Wrapper):
         return obs, info
 
 
+class FireOnLifeLoss(gym.Wrapper):
+    """After a lost life (the game going on) press FIRE in place of the next action, as
+    :class:`AtariVecEnv` does with ``fire_on_life_loss``; it wraps the preprocessed env, so
+    the press lasts one agent step (``frame_skip`` frames), the same on both paths."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._fire = env.unwrapped.get_action_meanings().index("FIRE")
+        self._lives = 0
+        self._lost = False
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._lives, self._lost = int(info["lives"]), False
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, rew, terminated, truncated, info = self.env.step(self._fire if self._lost else action)
+        lives = int(info["lives"])
+        self._lost = lives < self._lives and not (terminated or truncated)
+        self._lives = lives
+        return obs, rew, terminated, truncated, info
+
+
 def make_atari_env(env_id: str, *, repeat_action_probability: float | None = None,
-                   max_episode_frames: int | None = None, **preprocessing: Any) -> gym.Env:
+                   max_episode_frames: int | None = None, render_mode: str | None = None,
+                   **preprocessing: Any) -> gym.Env:
     """One ALE game with Gymnasium's ``AtariPreprocessing`` and ``FrameStackObservation``
     (zero padding, as the vector env), the same defaults as :func:`make_atari_vec`.
 
-    Rewards are the game's (no clipping) and no life-loss signal is added. Against the vector
+    Rewards are the game's (no clipping) and no life-loss signal is added (so
+    ``fire_on_life_loss=None`` is False here). ``render_mode="rgb_array"`` makes ``render()``
+    return the game's screen, ``(210, 160, 3)``, after each step's last frame. Against the vector
     env: the same frames for the same actions when ``noop_max=0`` (tests/unit/test_atari.py);
     the random no-op counts differ (Gymnasium draws 1..noop_max from the env's generator, ale-py
     0..noop_max−1 from its own), and so do the sticky-action draws' random streams.
@@ -286,7 +360,7 @@ def make_atari_env(env_id: str, *, repeat_action_probability: float | None = Non
     _, p, frames, _ = _options(env_id, repeat_action_probability, max_episode_frames)
     opts = _preprocessing(preprocessing)
     base = gym.make(env_id, frameskip=1, repeat_action_probability=p,
-                    max_num_frames_per_episode=frames)
+                    max_num_frames_per_episode=frames, render_mode=render_mode)
     if opts["fire_reset"] and "FIRE" in base.unwrapped.get_action_meanings():
         base = FireReset(base)
     try:
@@ -297,4 +371,14 @@ def make_atari_env(env_id: str, *, repeat_action_probability: float | None = Non
     except gym.error.DependencyNotInstalled:
         raise EnvError("Gymnasium's AtariPreprocessing needs OpenCV, which is not installed; "
                        f"{_INSTALL}, or use make_vec (ale-py's vector env needs none)") from None
+    if opts["fire_on_life_loss"] and "FIRE" in base.unwrapped.get_action_meanings():
+        env = FireOnLifeLoss(env)
     return FrameStackObservation(env, opts["stack"], padding_type="zero")
+
+
+def make_recording_env(env_id: str, cfg: Any = None) -> gym.Env:
+    """The single env that shows a trained agent playing ``env_id``: the game's screen through
+    ``render()`` (``render_mode="rgb_array"``), observations preprocessed as in training, FIRE
+    after a lost life as the run with Config ``cfg`` had it (:func:`fires_on_life_loss`)."""
+    return make_atari_env(env_id, render_mode="rgb_array",
+                          fire_on_life_loss=fires_on_life_loss(cfg))

@@ -32,7 +32,9 @@ __all__ = ["GAMES", "MinAtarEnv", "register_minatar_envs"]
 class MinAtarEnv(gym.Env):
     """One MinAtar game as a ``gymnasium.Env``: obs ``(C, 10, 10)`` uint8, Discrete actions."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    # MinAtar has no clock of its own; 15 steps per second is an Atari agent's rate (60 frames,
+    # skip 4), what a recording plays at
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
 
     def __init__(self, game: str, use_minimal_action_set: bool = True,
                  sticky_action_prob: float = 0.1, difficulty_ramping: bool = True,

@@ -113,3 +113,53 @@ def test_recording_an_env_without_frames_is_one_sentence():
     agent = pl.train("random", "policylab-test/Blind-v0", total_timesteps=8, seed=0)
     with pytest.raises(EnvError, match="gave no rgb_array frame to record"):
         record_episode(agent, max_steps=2)
+
+
+def test_atari_recording_shows_the_game_screen(tmp_path):
+    """AtariVectorEnv draws nothing, so an Atari agent plays one Gymnasium game with the
+    training preprocessing: the agent sees (4, 84, 84) stacks, the GIF the game's screen."""
+    pytest.importorskip("ale_py")
+    pytest.importorskip("cv2")
+    from policylab.envs import atari
+    from policylab.recording import record_episode, write_episode_gif
+
+    agent = pl.train("random", "ALE/Breakout-v5", total_timesteps=16, seed=0)
+    game = atari.make_recording_env("ALE/Breakout-v5", agent.config)
+    assert game.observation_space == pl.envs.make_vec("ALE/Breakout-v5").single_observation_space
+    a = record_episode(agent, seed=1, max_steps=40, deterministic=False)
+    b = record_episode(agent, seed=1, max_steps=40, deterministic=False)
+    assert len(a.frames) == 41 and a.frames[0].shape == (210, 160, 3) and a.fps == 15
+    assert all(np.array_equal(x, y) for x, y in zip(a.frames, b.frames, strict=True))
+    assert len({f.tobytes() for f in a.frames}) > 20  # the ball moves from step to step
+    gif = tmp_path / "breakout.gif"
+    gif.write_bytes(b"old")
+    rec = write_episode_gif(agent, gif, seed=1, max_steps=40, deterministic=False)
+    assert [p.name for p in tmp_path.iterdir()] == ["breakout.gif"]  # replaced, no temp file
+    with Image.open(gif) as im:
+        assert im.size == (160, 210) and im.n_frames == len(rec.frames) == 41
+        assert im.info["duration"] == 70  # 4 frames of 60 per step: 1/15 s, in hundredths
+
+
+def test_atari_recording_presses_fire_after_a_lost_life_as_training_did():
+    pytest.importorskip("ale_py")
+    pytest.importorskip("cv2")
+    from policylab.envs import atari
+
+    cfg = type("C", (), {"terminal_on_life_loss": True})
+    assert isinstance(atari.make_recording_env("ALE/Breakout-v5", cfg).env, atari.FireOnLifeLoss)
+    cfg.terminal_on_life_loss = False
+    assert not isinstance(atari.make_recording_env("ALE/Breakout-v5", cfg).env,
+                          atari.FireOnLifeLoss)
+
+
+def test_eval_gif_for_an_atari_run(tmp_path):
+    pytest.importorskip("ale_py")
+    pytest.importorskip("cv2")
+    run_dir, gif = tmp_path / "run", tmp_path / "pong.gif"
+    pl.train("random", "ALE/Pong-v5", total_timesteps=16, seed=0).save(run_dir)
+    rc, out, err = run("eval", str(run_dir), "--episodes", "0", "--gif", str(gif),
+                       "--gif-steps", "12")
+    assert rc == 0, err
+    assert f"wrote {gif}: 13 frames at 15 fps" in out
+    with Image.open(gif) as im:
+        assert im.size == (160, 210) and im.n_frames > 1  # (equal frames merge)

@@ -124,3 +124,56 @@ def test_minatar_env():
         np.testing.assert_array_equal(x.obs, y.obs)
     assert pl.envs.make_vec("MinAtar/SpaceInvaders-v1").single_observation_space.shape == (
         6, 10, 10)
+
+
+def _noop_game(env_id, fire_on_life_loss, steps=600, configure_life_loss=None):
+    """Lives seen and the step the game ended at (None: still on) under all-NOOP actions."""
+    v = atari.make_atari_vec(env_id, 1, seed=0, repeat_action_probability=0.0, noop_max=0,
+                             fire_on_life_loss=fire_on_life_loss)
+    if configure_life_loss is not None:
+        atari.configure(v, type("C", (), {"terminal_on_life_loss": configure_life_loss}))
+    v.reset()
+    lives, end = set(), None
+    for i in range(steps):
+        tr = v.step(np.zeros(1, dtype=np.int64))
+        lives.add(int(v.backend.lives[0]))
+        if tr.episode_length[0] > 0:
+            end = i
+            break
+    v.close()
+    return lives, end
+
+
+def test_fire_on_life_loss_relaunches_the_ball():
+    """Breakout waits for FIRE after a lost life: a NOOP-only agent loses one ball and then
+    waits forever, unless FIRE is pressed for it after each lost life."""
+    lives, end = _noop_game("ALE/Breakout-v5", True)
+    assert lives == {1, 2, 3, 4, 5} and end is not None  # every ball lost: game over
+    lives, end = _noop_game("ALE/Breakout-v5", False)
+    assert lives == {4, 5} and end is None  # stuck after the first ball
+    # the default (None) follows terminal_on_life_loss, as SB3's and CleanRL's wrappers do
+    assert _noop_game("ALE/Breakout-v5", None, configure_life_loss=True)[1] is not None
+    assert _noop_game("ALE/Breakout-v5", None, configure_life_loss=False)[1] is None
+    assert _noop_game("ALE/Breakout-v5", None)[1] is None  # no configure: no life-loss signal
+    v = atari.make_atari_vec("ALE/Freeway-v5", 1, fire_on_life_loss=True)
+    assert v.backend.fire_action is None and not v.fires_on_life_loss  # Freeway has no FIRE
+    v = atari.make_atari_vec("ALE/Breakout-v5", 1, fire_on_life_loss=True)
+    assert v.backend.fire_action == 1 and v.fires_on_life_loss  # ...Breakout's is 1
+
+
+def test_fire_on_life_loss_same_on_both_paths():
+    pytest.importorskip("cv2")
+    kw = dict(repeat_action_probability=0.0, noop_max=0, fire_on_life_loss=True)
+    vec = atari.make_atari_vec("ALE/Breakout-v5", 1, seed=2, **kw)
+    env = atari.make_atari_env("ALE/Breakout-v5", **kw)
+    vec.reset()
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    steps, term, trunc = 0, False, False
+    while not (term or trunc) and steps < 2000:
+        a = int(rng.choice([0, 2, 3]))  # never FIRE: only the option relaunches the ball
+        tr = vec.step(np.array([a]))
+        obs_g, _, term, trunc, _ = env.step(a)
+        steps += 1
+        np.testing.assert_array_equal(tr.final_obs[0], obs_g)
+    assert term and tr.episode_length[0] == steps  # both games over at the same step
