@@ -19,16 +19,16 @@ steps_per_second:
     cmaes: {rllab/CartPoleBalancing-v0: 6404}
     ddpg: {rllab/CartPoleBalancing-v0: 345}
   paper:                                  # 50,000 steps per iteration = 100 copies x 500; benchmarks/paper_costs.py, 2026-12-22
-    # CPU time pinned to one core on a shared 2-core AMD EPYC, load average 6-11 during the run; cmaes: a run's floor (full-length episodes, the lazy eigendecompositions spread over their gap); ddpg: the steps that update
-    random: {rllab/CartPoleBalancing-v0: 1030893}
-    reinforce: {rllab/CartPoleBalancing-v0: 76617}
-    tnpg: {rllab/CartPoleBalancing-v0: 36635}
-    rwr: {rllab/CartPoleBalancing-v0: 14398}
-    reps: {rllab/CartPoleBalancing-v0: 8038}
-    trpo: {rllab/CartPoleBalancing-v0: 36461}
-    cem: {rllab/CartPoleBalancing-v0: 61479}
-    cmaes: {rllab/CartPoleBalancing-v0: 5334}
-    ddpg: {rllab/CartPoleBalancing-v0: 130}
+    # CPU time pinned to one core, load average 2 when written; cem, cmaes: a run's floor (full-length episodes; cmaes: the lazy eigendecompositions spread over their gap); ddpg: the steps that update
+    random: {rllab/AcrobotSwingUp-v0: 1634775, rllab/CartPoleBalancing-v0: 1035785, rllab/CartPoleSwingUp-v0: 1126426, rllab/DoubleInvertedPendulum-v0: 32064, rllab/MountainCar-v0: 181105}
+    reinforce: {rllab/AcrobotSwingUp-v0: 120462, rllab/CartPoleBalancing-v0: 119269, rllab/CartPoleSwingUp-v0: 120543, rllab/DoubleInvertedPendulum-v0: 24945, rllab/MountainCar-v0: 69187}
+    tnpg: {rllab/AcrobotSwingUp-v0: 57421, rllab/CartPoleBalancing-v0: 50966, rllab/CartPoleSwingUp-v0: 63228, rllab/DoubleInvertedPendulum-v0: 18194, rllab/MountainCar-v0: 41391}
+    rwr: {rllab/AcrobotSwingUp-v0: 16893, rllab/CartPoleBalancing-v0: 17968, rllab/CartPoleSwingUp-v0: 18340, rllab/DoubleInvertedPendulum-v0: 10910, rllab/MountainCar-v0: 25127}
+    reps: {rllab/AcrobotSwingUp-v0: 8536, rllab/CartPoleBalancing-v0: 6444, rllab/CartPoleSwingUp-v0: 8261, rllab/DoubleInvertedPendulum-v0: 6433, rllab/MountainCar-v0: 29043}
+    trpo: {rllab/AcrobotSwingUp-v0: 59945, rllab/CartPoleBalancing-v0: 65358, rllab/CartPoleSwingUp-v0: 48506, rllab/DoubleInvertedPendulum-v0: 16409, rllab/MountainCar-v0: 36127}
+    cem: {rllab/AcrobotSwingUp-v0: 352901, rllab/CartPoleBalancing-v0: 304933, rllab/CartPoleSwingUp-v0: 252166, rllab/DoubleInvertedPendulum-v0: 22573, rllab/MountainCar-v0: 126843}
+    cmaes: {rllab/CartPoleBalancing-v0: 6055}
+    ddpg: {rllab/CartPoleBalancing-v0: 145}
 
 # Env steps per CPU second of each task alone, uniform random actions at the protocol's copies
 # per step (benchmarks/env_speeds.py, one core, 2026-12-15, same loaded machine, Numba kernels
