@@ -37,7 +37,7 @@ def test_write_speeds_replaces_the_paper_block_only(tmp_path):
     # the other paper entries, the quick block and the env speeds are untouched
     for algo, tasks in before["steps_per_second"]["paper"].items():
         for task, v in tasks.items():
-            if (algo, task) != ("reps", "rllab/CartPoleBalancing-v0"):
+            if (algo, task) not in {(r.algo, r.task) for r in rows}:
                 assert after["steps_per_second"]["paper"][algo][task] == v
     assert after["steps_per_second"]["quick"] == before["steps_per_second"]["quick"]
     assert after["env_steps_per_second"] == before["env_steps_per_second"]
