@@ -66,6 +66,7 @@ from policylab.envs.spaces import obs_dim
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
 from policylab.nn.bounded import BoundedActorCritic
+from policylab.nn.fit import fit_critic
 from policylab.nn.qnets import EnsembleQ, polyak
 from policylab.registry import register
 
@@ -318,8 +319,8 @@ def train(cfg: Config, run: Run) -> ActorCritic:
                             off_obs)
         if cfg.nu_anneal:
             stats["nu"] = step_cfg.nu
-        stats["v_loss"] = trpo.fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
-                                          cfg.num_minibatches)
+        stats["v_loss"] = fit_critic(policy, vf_opt, b.obs, b.v_target, cfg.vf_iters,
+                                     cfg.num_minibatches)
         stats["explained_variance"] = explained_variance(b.value, b.v_target)
         run.log(**stats, q_loss=q_loss)
     return policy
