@@ -17,6 +17,10 @@ and NumPy choose that order at run time from the CPU they find and from where th
 - **OpenBLAS** (NumPy's BLAS, used by the NumPy acting paths): ``OPENBLAS_CORETYPE=Haswell``, its
   AVX2 kernels. It is read when NumPy loads, so it only takes effect if policylab is imported
   before NumPy (the ``policylab`` command always is) or the variable is set in the shell.
+- **NumPy**'s own SIMD loops (``tanh``, ``exp``, ``log``… on the NumPy acting and closed-form
+  gradient paths) dispatch at import to AVX-512 variants where the CPU has them, with their own
+  polynomials and tables: ``NPY_DISABLE_CPU_FEATURES`` naming the AVX-512 targets keeps them on
+  the AVX2 loops. Read when NumPy loads, like ``OPENBLAS_CORETYPE``.
 
 MKL reads ``MKL_CBWR`` at its first call and ATen its capability at its first dispatch, so setting
 them at ``import policylab`` works even after ``import torch``, as long as no tensor math ran
@@ -38,6 +42,10 @@ from typing import Any
 MODE_VAR = "POLICYLAB_NUMERICS"
 MODES = ("reproducible", "native")
 MKL_SETTING = "COMPATIBLE,STRICT"
+# NumPy 2's dispatch targets (X86_V4, AVX512_ICL/SPR) and NumPy 1's; unknown names are ignored
+NUMPY_AVX512 = ("X86_V4 AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL "
+                "AVX512_ICL AVX512_SPR")
+_READ_AT_NUMPY_IMPORT = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")
 _MKL_COMPATIBLE, _MKL_STRICT = 3, 0x10000  # mkl_cbwr.h: MKL_CBWR_COMPATIBLE, MKL_CBWR_STRICT
 
 
@@ -55,7 +63,7 @@ def settings() -> dict[str, str]:
     out = {"MKL_CBWR": MKL_SETTING}
     if _cpu_has_avx2():
         out.update(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2",
-                   OPENBLAS_CORETYPE="Haswell")
+                   OPENBLAS_CORETYPE="Haswell", NPY_DISABLE_CPU_FEATURES=NUMPY_AVX512)
     return out
 
 
@@ -74,7 +82,7 @@ def configure() -> None:
     if mode() == "native":
         return
     for key, value in settings().items():
-        if key == "OPENBLAS_CORETYPE" and "numpy" in sys.modules:
+        if key in _READ_AT_NUMPY_IMPORT and "numpy" in sys.modules:
             continue  # too late for this process; setting it would only mislead children's reports
         os.environ.setdefault(key, value)
 
@@ -95,6 +103,21 @@ def mkl_branch() -> int | None:
     return int(get(~0))
 
 
+def numpy_avx512_in_use() -> bool | None:
+    """Whether NumPy's loops may dispatch to AVX-512 in this process (None: NumPy not loaded or
+    its feature table not found)."""
+    if "numpy" not in sys.modules:
+        return None
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:  # NumPy 1
+        try:
+            from numpy.core._multiarray_umath import __cpu_features__ as features
+        except ImportError:
+            return None
+    return any(on for name, on in features.items() if name.startswith("AVX512") or name == "X86_V4")
+
+
 def status() -> dict[str, Any]:
     """What is in force: the mode, each library's setting, and whether MKL took it."""
     branch = mkl_branch()
@@ -102,6 +125,9 @@ def status() -> dict[str, Any]:
     out["mkl_branch"] = branch
     out["mkl_reproducible"] = (None if branch is None
                                else branch == (_MKL_COMPATIBLE | _MKL_STRICT))
+    numpy = sys.modules.get("numpy")
+    if numpy is not None:
+        out["numpy_avx512"] = numpy_avx512_in_use()
     torch = sys.modules.get("torch")
     if torch is not None:
         out["aten_capability"] = torch.backends.cpu.get_cpu_capability()

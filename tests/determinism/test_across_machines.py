@@ -55,6 +55,37 @@ def test_the_math_libraries_run_the_pinned_code_paths():
         assert st["mkl_reproducible"], st
     if numerics.settings().get("ATEN_CPU_CAPABILITY"):
         assert st["aten_capability"] == "AVX2", st
+    if numerics.settings().get("NPY_DISABLE_CPU_FEATURES") and os.environ.get(
+            "NPY_DISABLE_CPU_FEATURES") == numerics.NUMPY_AVX512:
+        assert st["numpy_avx512"] is False, st
+
+
+_CHILD = """
+import os, sys
+{first}
+import numpy
+from policylab import numerics
+print(os.environ.get("NPY_DISABLE_CPU_FEATURES", "-"), os.environ.get("OPENBLAS_CORETYPE", "-"),
+      numerics.numpy_avx512_in_use(), sep="|")
+"""
+
+
+@pytest.mark.parametrize("first", ["import policylab", "import numpy; import policylab"])
+def test_numpys_dispatch_is_pinned_only_when_policylab_loads_first(first):
+    import subprocess
+    import sys
+
+    if not numerics.settings().get("NPY_DISABLE_CPU_FEATURES"):
+        pytest.skip("no AVX2 here: NumPy's dispatch is left alone")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", numerics.MODE_VAR)}
+    out = subprocess.run([sys.executable, "-c", _CHILD.format(first=first)], env=env,
+                         capture_output=True, text=True, check=True).stdout.strip().split("|")
+    if first == "import policylab":
+        assert out[:2] == [numerics.NUMPY_AVX512, "Haswell"]
+        assert out[2] == "False"  # no AVX-512 loop even on a CPU that has AVX-512
+    else:  # too late for this process: nothing set that would only mislead its children
+        assert out[0] == "-" and out[1] == "-"
 
 
 @pytest.mark.parametrize("name,algo,env,steps,kw", RUNS, ids=[r[0] for r in RUNS])
