@@ -53,7 +53,10 @@ DEFAULTS: dict[str, Any] = {
 Nature DQN's and SB3's AtariWrapper's too: 30 no-ops, skip 4, 84 × 84, 4 frames).
 
 ``fire_on_life_loss``: after a lost life (the game going on), the copy's next step presses FIRE
-instead of the agent's action, in games with a FIRE action. None (the default) does so exactly
+instead of the agent's action, in games with a FIRE action, and so does the first step of each
+game (AtariVectorEnv's reset presses FIRE for one frame only, which v5's sticky actions replace
+by the previous action one time in four: the ball of such a Breakout game never comes unless
+the agent fires). None (the default) does so exactly
 when a lost life ends the learner's episode (``terminal_on_life_loss``): SB3's AtariWrapper and
 CleanRL's Atari scripts put FireResetEnv above EpisodicLifeEnv, so FIRE comes with every
 learner reset -- each lost life with episodic life, only the game's start without. The single
@@ -179,11 +182,14 @@ class AtariBackend:
         self.single_action_space = self.env.single_action_space
         self.lives = np.zeros(self.num_envs, dtype=np.int64)
         self.life_lost = np.zeros(self.num_envs, dtype=bool)
+        self.new_game = np.ones(self.num_envs, dtype=bool)
+        """Where the last step (or the reset) started a new game."""
 
     def reset(self, seed: int | None) -> np.ndarray:
         obs, info = self.env.reset(seed=seed)
         self.lives = np.asarray(info["lives"], dtype=np.int64)
         self.life_lost = np.zeros(self.num_envs, dtype=bool)
+        self.new_game = np.ones(self.num_envs, dtype=bool)
         return obs
 
     def step(self, actions: np.ndarray
@@ -193,6 +199,7 @@ class AtariBackend:
         lives = np.asarray(info["lives"], dtype=np.int64)
         # where a game ended, ``lives`` is already the next game's
         self.life_lost = (lives < self.lives) & ~done
+        self.new_game = done
         self.lives = lives
         final_obs = obs
         if done.any():
@@ -231,11 +238,12 @@ class AtariVecEnv(VecEnv):
         return self.terminal_on_life_loss if b.fire_on_life_loss is None else b.fire_on_life_loss
 
     def step(self, actions: np.ndarray) -> Transition:
-        lost = self._backend.life_lost
-        if lost.any() and self.fires_on_life_loss:
+        b = self._backend
+        fire = b.life_lost | b.new_game
+        if fire.any() and self.fires_on_life_loss:
             # the vector env steps every copy at once, so FIRE takes the copy's next step
             actions = np.array(actions, copy=True)
-            actions[lost] = self._backend.fire_action
+            actions[fire] = b.fire_action
         tr = super().step(actions)
         rew, terminated = tr.rew, tr.terminated
         if self.clip_reward:
@@ -317,9 +325,10 @@ class FireReset(gym.Wrapper):
 
 
 class FireOnLifeLoss(gym.Wrapper):
-    """After a lost life (the game going on) press FIRE in place of the next action, as
-    :class:`AtariVecEnv` does with ``fire_on_life_loss``; it wraps the preprocessed env, so
-    the press lasts one agent step (``frame_skip`` frames), the same on both paths."""
+    """After a lost life (the game going on) and at a game's first step press FIRE in place of
+    the action, as :class:`AtariVecEnv` does with ``fire_on_life_loss``; it wraps the
+    preprocessed env, so the press lasts one agent step (``frame_skip`` frames), the same on
+    both paths."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -329,7 +338,7 @@ class FireOnLifeLoss(gym.Wrapper):
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
-        self._lives, self._lost = int(info["lives"]), False
+        self._lives, self._lost = int(info["lives"]), True  # a new game: fire first
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:

@@ -34,6 +34,10 @@ from policylab.nn.mlp import HIDDEN_GAIN, init_linear
 __all__ = ["CNNActorCritic", "CNNQNetwork", "MinAtarCNN", "NatureCNN", "image_torso",
            "is_image_space", "use_cnn"]
 
+CHANNELS_LAST_MIN_BATCH = 64
+"""The smallest no-grad batch the Nature CNN runs in NHWC order (measured:
+benchmarks/cnn_layout.py)."""
+
 NATURE_MIN_SIZE = 36
 """The smallest H, W the Nature CNN accepts: 36 → 8 → 3 → 1 after its three convolutions."""
 
@@ -72,6 +76,10 @@ def _conv(c_in: int, c_out: int, k: int, s: int) -> nn.Conv2d:
 class _Torso(nn.Module):
     """convolutions → flatten → one hidden ReLU layer; ``(B, C, H, W) → (B, out_dim)``."""
 
+    channels_last = False
+    """Run the convolutions in NHWC memory order on CPU (training, or batches of at least
+    :data:`CHANNELS_LAST_MIN_BATCH`)."""
+
     def __init__(self, convs: list[tuple[int, int, int]], in_shape: tuple[int, int, int],
                  hidden: int, scale: float, orthogonal: bool = True) -> None:
         super().__init__()
@@ -90,12 +98,25 @@ class _Torso(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         """obs ``(*batch, C, H, W)`` of any real dtype → features ``(*batch, out_dim)``."""
         batch = obs.shape[:-3]
-        x = obs.reshape(-1, *self.in_shape).to(self.fc[0].weight.dtype) * self.scale
+        x = obs.reshape(-1, *self.in_shape)
+        dtype = self.fc[0].weight.dtype
+        if x.dtype != dtype:
+            x = x.to(dtype).mul_(self.scale)  # a fresh tensor: scale it in place
+        else:
+            x = x * self.scale
+        if self.channels_last and x.device.type == "cpu" and (
+                torch.is_grad_enabled() or x.shape[0] >= CHANNELS_LAST_MIN_BATCH):
+            # oneDNN's NHWC convolutions (same values, another memory order; Flatten reads
+            # them in (C, H, W) order): fwd + bwd ~20% faster on CPU, small no-grad batches
+            # (acting) a little slower, benchmarks/cnn_layout.py
+            x = x.contiguous(memory_format=torch.channels_last)
         return self.fc(self.convs(x)).reshape(*batch, self.out_dim)
 
 
 class NatureCNN(_Torso):
     """Mnih et al. 2015's torso (module docstring); ``(B, C, H, W) → (B, 512)``."""
+
+    channels_last = True
 
     def __init__(self, in_shape: tuple[int, int, int], scale: float = 1 / 255,
                  hidden: int = 512, orthogonal: bool = True) -> None:

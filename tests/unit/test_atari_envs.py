@@ -177,3 +177,17 @@ def test_fire_on_life_loss_same_on_both_paths():
         steps += 1
         np.testing.assert_array_equal(tr.final_obs[0], obs_g)
     assert term and tr.episode_length[0] == steps  # both games over at the same step
+
+
+def test_fire_at_a_games_first_step_survives_sticky_actions():
+    """v5's sticky actions swallow the reset's one FIRE frame in about a quarter of the games
+    (the ball never comes to a NOOP agent); with fire_on_life_loss the first step fires."""
+    served = {}
+    for fire in (False, True):
+        v = atari.make_atari_vec("ALE/Breakout-v5", 16, seed=0, fire_on_life_loss=fire)
+        v.reset()
+        for _ in range(200):
+            v.step(np.zeros(16, dtype=np.int64))
+        served[fire] = int((v.backend.lives < 5).sum())  # a ball was lost: it was served
+        v.close()
+    assert served[True] == 16 and served[False] < 16

@@ -91,3 +91,42 @@ def test_chosen_for_images_forced_by_cnn():
     assert use_cnn("cnn", cube)
     with pytest.raises(ConfigError, match="needs \\(C, H, W\\) observations"):
         use_cnn("cnn", flat)
+
+
+def test_channels_last_speed_path_agrees_with_nchw(monkeypatch):
+    """The NHWC layout (training passes and large no-grad batches on CPU) gives the NCHW
+    features and gradients up to float rounding, and is only taken where the rule says."""
+    from policylab.nn import cnn
+
+    torch.manual_seed(0)
+    net = NatureCNN((4, 84, 84))
+    x = torch.randint(0, 256, (6, 4, 84, 84), dtype=torch.uint8)
+    seen = []
+    real = torch.Tensor.contiguous
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs.get("memory_format"))
+        return real(self, *args, **kwargs)
+
+    def run(layout):
+        monkeypatch.setattr(cnn.NatureCNN, "channels_last", layout)
+        net.zero_grad()
+        out = net(x)
+        out.square().sum().backward()
+        return out.detach(), [p.grad.clone() for p in net.parameters()]
+
+    monkeypatch.setattr(torch.Tensor, "contiguous", spy)
+    ref, ref_grads = run(False)
+    assert torch.channels_last not in seen
+    got, grads = run(True)
+    assert torch.channels_last in seen
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)
+    for g, r in zip(grads, ref_grads, strict=True):
+        assert (g - r).abs().max() <= 1e-4 * r.abs().max()  # sums in another order
+    seen.clear()
+    with torch.no_grad():
+        net(x)  # acting: a small batch keeps NCHW
+        assert torch.channels_last not in seen
+        big = torch.randint(0, 256, (cnn.CHANNELS_LAST_MIN_BATCH, 4, 84, 84), dtype=torch.uint8)
+        net(big)
+        assert torch.channels_last in seen
