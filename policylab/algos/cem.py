@@ -50,6 +50,10 @@ class Config(BaseConfig):
     """t_decay: iterations over which the extra variance decays to 0."""
     episodes_per_member: int = 1
     """Episodes each candidate plays; its fitness is their mean return."""
+    samples_per_iteration: int | None = None
+    """rllab's ``batch_size``: an iteration asks populations of ``popsize`` until their episodes
+    total this many steps and updates on all members up to the one that reaches it (None: one
+    population per iteration, rllab's default)."""
     fitness: str = "undiscounted"
     """What ranks the candidates: 'undiscounted' (Σ r_t of each episode) or 'discounted'
     (Σ γ^t r_t from t = 0, as rllab's first public commit 450f0f7 ranks them)."""
@@ -76,8 +80,9 @@ class Config(BaseConfig):
         positive(self, "popsize", "init_std", "episodes_per_member")
         non_negative(self, "extra_std", "extra_decay_time")
         in_range(self, "elite_frac", 0.0, 1.0, lo_open=True)
-        if self.max_episode_steps is not None:
-            positive(self, "max_episode_steps")
+        for name in ("max_episode_steps", "samples_per_iteration"):
+            if getattr(self, name) is not None:
+                positive(self, name)
         one_of(self, "fitness", ("undiscounted", "discounted"))
         in_range(self, "gamma", 0.0, 1.0)
         if self.fitness == "discounted" and self.num_workers != 0:
@@ -103,7 +108,8 @@ def train(cfg: Config, run: Run) -> nn.Module:
                 "std_mean": float(es.std.mean()),
                 "sampling_std_mean": float(es.sampling_std.mean())}
 
-    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics)
+    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics,
+                      samples_per_iteration=cfg.samples_per_iteration)
 
 
 register("cem", Config, build_policy, train, action_spaces=("discrete", "box"),

@@ -50,6 +50,10 @@ class Config(BaseConfig):
     """Adapt only a diagonal covariance (sep-CMA-ES: linear cost for large policies)."""
     episodes_per_member: int = 1
     """Episodes each candidate plays; its fitness is their mean return."""
+    samples_per_iteration: int | None = None
+    """rllab's ``batch_size``: an iteration asks populations of ``popsize`` until their episodes
+    total this many steps and updates on all members up to the one that reaches it (None: one
+    population per iteration, rllab's default)."""
     fitness: str = "undiscounted"
     """What ranks the candidates: 'undiscounted' (Σ r_t of each episode) or 'discounted'
     (Σ γ^t r_t from t = 0, as rllab's first public commit 450f0f7 ranks them)."""
@@ -74,7 +78,7 @@ class Config(BaseConfig):
     def validate(self) -> None:
         super().validate()
         positive(self, "sigma0", "episodes_per_member")
-        for name in ("popsize", "max_episode_steps"):
+        for name in ("popsize", "max_episode_steps", "samples_per_iteration"):
             if getattr(self, name) is not None:
                 positive(self, name)
         one_of(self, "fitness", ("undiscounted", "discounted"))
@@ -100,7 +104,8 @@ def train(cfg: Config, run: Run) -> nn.Module:
         return {"sigma": es.sigma, "std_mean": float(es.sigma * np.sqrt(np.diag(es.C)).mean()),
                 "popsize": es.popsize}
 
-    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics)
+    return run_search(run, policy, es, cfg.episodes_per_member, cfg.max_episode_steps, metrics,
+                      samples_per_iteration=cfg.samples_per_iteration)
 
 
 register("cmaes", Config, build_policy, train, action_spaces=("discrete", "box"),

@@ -13,7 +13,9 @@ complete Config as JSON. The budget of an algorithm kind:
 
 - ``batch`` (REINFORCE, TNPG, RWR, REPS, TRPO, Random): ``num_envs · num_steps = batch_size``
   with one horizon-long segment per copy, ``total_timesteps = iterations · batch_size``;
-- ``blackbox`` (CEM, CMA-ES): the same step budget, episodes cut at the horizon;
+- ``blackbox`` (CEM, CMA-ES): the same step budget, episodes cut at the horizon; an entry
+  ``iteration: samples`` makes an iteration ``batch_size`` samples (populations asked until
+  their episodes reach it, rllab's ``batch_size`` criterion) instead of one population;
 - ``ddpg``: ``iterations`` epochs of ``batch_size`` env steps, one gradient step per env step.
 """
 
@@ -223,6 +225,15 @@ class Protocol:
             if horizon is not None and "max_episode_steps" in fields:
                 opts["max_episode_steps"] = horizon
             total = its * bs
+            by = "population"
+            if "iteration" in entry:
+                by = _value(entry["iteration"], f"algorithms.{algo}.iteration")
+            if by not in ("population", "samples"):
+                raise ConfigError(f"protocol entry algorithms.{algo}.iteration is {by!r}; write "
+                                  "'population' (one population an iteration) or 'samples' "
+                                  "(populations until batch_size steps).")
+            if by == "samples":  # rllab's batch_size criterion: an iteration is bs samples
+                opts["samples_per_iteration"] = bs
         else:
             opts["log_interval"] = bs
             total = its * bs

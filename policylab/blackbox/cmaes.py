@@ -130,10 +130,14 @@ class CMAES:
         return np.asarray(self.es.ask(), dtype=np.float64)
 
     def tell(self, candidates: np.ndarray, fitness: np.ndarray) -> None:
-        """Update from the candidates ``(popsize, dim)`` just asked and their fitness ``(popsize,)``
-        (higher is better)."""
+        """Update from the candidates ``(n, dim)`` just asked and their fitness ``(n,)`` (higher is
+        better); n is λ, or more when an iteration asked several populations."""
         f = -np.asarray(fitness, dtype=np.float64)  # cma minimises
-        self.es.tell([np.asarray(c, dtype=np.float64) for c in candidates], f.tolist())
+        with warnings.catch_warnings():
+            # more than λ candidates is rllab's batch mode, on purpose: cma weighs the μ best
+            # positively and the worst negatively, the middle not at all
+            warnings.filterwarnings("ignore", message="The number of solutions passed to `tell`")
+            self.es.tell([np.asarray(c, dtype=np.float64) for c in candidates], f.tolist())
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

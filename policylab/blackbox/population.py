@@ -48,6 +48,7 @@ __all__ = [
     "evaluate_population",
     "fitness_stats",
     "make_population_env",
+    "take_members",
     "run_search",
     "stacked_mlp",
 ]
@@ -401,9 +402,31 @@ def fitness_stats(fitness: np.ndarray) -> dict[str, float]:
             "fitness_min": float(f.min()), "fitness_std": float(f.std())}
 
 
+def take_members(results: list[PopulationResult], samples: int) -> tuple[int, PopulationResult]:
+    """rllab's ``batch_size`` criterion over populations evaluated one after another: the members,
+    in order, up to and including the one whose episodes bring the running total of steps to
+    ``samples`` (all of them if the total stays short). Returns (how many, their result).
+
+    Shapes: each result's arrays (P_j, ...) → the kept members' (n, ...), n ≤ Σ P_j.
+    """
+    lengths = np.concatenate([r.episode_lengths.sum(axis=1) for r in results])  # (ΣP,)
+    reached = np.nonzero(np.cumsum(lengths) >= samples)[0]
+    n = int(reached[0]) + 1 if len(reached) else len(lengths)
+
+    def cat(name: str) -> np.ndarray | None:
+        parts = [getattr(r, name) for r in results]
+        return None if parts[0] is None else np.concatenate(parts)[:n]
+
+    ep_len = cat("episode_lengths")
+    return n, PopulationResult(returns=cat("returns"), episode_returns=cat("episode_returns"),
+                               episode_lengths=ep_len, steps=int(ep_len.sum()),
+                               discounted_returns=cat("discounted_returns"))
+
+
 def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 1,
                max_episode_steps: int | None = None,
-               metrics: Callable[[], dict[str, float]] | None = None) -> nn.Module:
+               metrics: Callable[[], dict[str, float]] | None = None,
+               samples_per_iteration: int | None = None) -> nn.Module:
     """The loop every parameter-space method shares, until the run's step budget is spent:
 
         θ_1…θ_P = es.ask();  R = batched returns;  es.tell(θ, R);  policy ← es.mean;  log
@@ -420,6 +443,12 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
 
     The config's ``fitness`` (default 'undiscounted') picks what ``es.tell`` ranks: each
     member's mean Σ r_t, or 'discounted', Σ γ^t r_t from t = 0 with the config's ``gamma``.
+
+    ``samples_per_iteration = S`` is rllab's ``batch_size`` for CEM and CMA-ES: an iteration asks
+    populations one after another until their episodes total S steps, keeps the members up to
+    the one that reaches S (:func:`take_members`) and tells ``es`` all of them at once; the steps
+    of the members asked past it are evaluated but neither counted nor told (rllab's parallel
+    sampler discards them alike).
     """
     view = ParamView(policy)
     k = int(episodes_per_member)
@@ -439,20 +468,29 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
     else:
         venv = make_population_env(run.env_spec, es.popsize * k, run.seed)
     try:
-        while not run.done:
-            thetas = es.ask()  # (P, dim)
+        def evaluate(thetas: np.ndarray) -> PopulationResult:
             seed = int(run.np_rng.integers(2**31 - 1))
             if pool is not None:
-                res = pool.evaluate(thetas, seed, max_episode_steps)
-            else:
-                res = evaluate_population(venv, policy, thetas, k, seed, max_episode_steps,
-                                          gamma)
+                return pool.evaluate(thetas, seed, max_episode_steps)
+            return evaluate_population(venv, policy, thetas, k, seed, max_episode_steps, gamma)
+
+        while not run.done:
+            thetas = es.ask()  # (P, dim)
+            res = evaluate(thetas)
+            if samples_per_iteration is not None:
+                asked, results = [thetas], [res]
+                while sum(r.steps for r in results) < samples_per_iteration:
+                    asked.append(es.ask())
+                    results.append(evaluate(asked[-1]))
+                n, res = take_members(results, samples_per_iteration)
+                thetas = np.concatenate(asked)[:n]
             run.add_timesteps(res.steps)
             run.add_episodes(res.episode_returns.ravel(), res.episode_lengths.ravel())
             fitness = res.fitness(kind)
             es.tell(thetas, fitness)
             view.set(es.mean)
-            run.log(**fitness_stats(fitness), **(metrics() if metrics is not None else {}),
+            extra = {"members": len(fitness)} if samples_per_iteration is not None else {}
+            run.log(**fitness_stats(fitness), **extra, **(metrics() if metrics is not None else {}),
                     **(pool.log_metrics() if pool is not None else {}))
     finally:
         if pool is not None:

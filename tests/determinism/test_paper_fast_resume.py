@@ -1,7 +1,7 @@
 """A paper-protocol run on the speed paths (closed-form gradients, the batched population with
-its discounted fitness, Random's block draws), killed after 3 iterations and resumed from its
-checkpoint, ends with the same parameters as an uninterrupted run (a small batch keeps it
-fast)."""
+its discounted fitness and rllab's samples-per-iteration criterion, Random's block draws),
+killed after 3 iterations and resumed from its checkpoint, ends with the same parameters as an
+uninterrupted run (a small batch keeps it fast)."""
 
 from __future__ import annotations
 
@@ -26,13 +26,17 @@ def _kill_at_3(run) -> None:
         raise Kill
 
 
-@pytest.mark.parametrize("algo", ["reinforce", "rwr", "reps", "cem", "random"])
+@pytest.mark.parametrize("algo", ["reinforce", "rwr", "reps", "cem", "cmaes", "random"])
 def test_killed_paper_run_resumes_to_the_same_parameters(tmp_path, algo: str) -> None:
     cfg = load_protocol("paper").run_config(TASK, "basic", algo, iterations=6, batch_size=300)
     opts = dict(cfg["options"])
-    if algo == "cem":
+    if algo in ("cem", "cmaes"):
         assert opts["fitness"] == "discounted"
-        opts["popsize"] = 10  # a smaller population than the paper's 100 for a fast test
+        assert opts["samples_per_iteration"] == 300  # rllab's batch_size criterion
+        if algo == "cem":
+            opts["popsize"] = 10  # a smaller population than the paper's 100 for a fast test
+        else:
+            opts["hidden"] = [4]  # full covariance on the paper's 6,852 parameters is minutes
     else:
         assert opts.get("gradient", "auto") == "auto"
     env = _make_env(cfg["env"], cfg["horizon"], cfg["env_time_limit"])

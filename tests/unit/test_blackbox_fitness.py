@@ -97,3 +97,42 @@ def test_discounted_fitness_refuses_ray_workers() -> None:
     with pytest.raises(ConfigError, match="num_workers=0"):
         pl.train("cem", "CartPole-v1", total_timesteps=100, fitness="discounted",
                  num_workers=1)
+
+
+def _result(lengths: list[list[int]]):
+    from policylab.blackbox.population import PopulationResult
+
+    ep_len = np.array(lengths, dtype=np.int64)  # (P, k)
+    ep_ret = ep_len.astype(float) * 2.0
+    return PopulationResult(returns=ep_ret.mean(axis=1), episode_returns=ep_ret,
+                            episode_lengths=ep_len, steps=int(ep_len.sum()),
+                            discounted_returns=ep_ret / 4)
+
+
+def test_take_members_keeps_the_members_up_to_the_one_that_reaches_the_samples() -> None:
+    from policylab.blackbox.population import take_members
+
+    first, second = _result([[10], [20], [5]]), _result([[7], [30], [1]])
+    # running totals 10, 30, 35, 42, 72, 73: 40 samples are reached by the 4th member
+    n, res = take_members([first, second], 40)
+    assert n == 4 and res.steps == 42
+    np.testing.assert_array_equal(res.episode_lengths.ravel(), [10, 20, 5, 7])
+    np.testing.assert_array_equal(res.returns, [20.0, 40.0, 10.0, 14.0])
+    np.testing.assert_array_equal(res.discounted_returns.ravel(), [5.0, 10.0, 2.5, 3.5])
+    assert take_members([first, second], 35)[0] == 3  # reached exactly by the 3rd
+    n, res = take_members([first], 1000)  # never reached: all of them
+    assert n == 3 and res.steps == 35
+
+
+@pytest.mark.parametrize("algo,kw", [("cem", dict(popsize=10, elite_frac=0.2)),
+                                     ("cmaes", dict(popsize=6))])
+def test_an_iteration_of_samples_per_iteration_is_rllabs_batch(algo: str, kw: dict) -> None:
+    S = 150
+    agent = pl.train(algo, "CartPole-v1", total_timesteps=1200, seed=0, hidden=(4,),
+                     samples_per_iteration=S, max_episode_steps=60, **kw)
+    steps = np.diff([0] + [row["timesteps"] for row in agent.history])
+    members = [row["members"] for row in agent.history]
+    assert len(steps) >= 4 and all(S <= s < S + 60 for s in steps)  # reached, by one episode
+    assert max(members) > kw["popsize"]  # several populations told at once
+    with pytest.raises(ConfigError, match="samples_per_iteration"):
+        pl.train(algo, "CartPole-v1", total_timesteps=100, samples_per_iteration=0)

@@ -55,3 +55,20 @@ def test_the_paper_protocol_runs_the_paper_variants_and_quick_keeps_the_released
     assert opts["fvp_subsample"] == 0.1 and opts["bootstrap_truncated"] is False
     ddpg = paper.run_config("rllab/CartPoleBalancing-v0", "basic", "ddpg")["options"]
     assert ddpg["actor_learning_rate"] == 1e-3
+
+
+def test_the_paper_protocol_gives_cem_and_cmaes_rllabs_samples_per_iteration(tmp_path):
+    from policylab.bench.protocol import load_protocol
+    from policylab.errors import ConfigError
+
+    paper, quick = load_protocol("paper"), load_protocol("quick")
+    for algo in ("cem", "cmaes"):
+        opts = paper.run_config("rllab/CartPoleSwingUp-v0", "basic", algo)["options"]
+        assert opts["samples_per_iteration"] == 50_000 == opts["total_timesteps"] // 500
+        assert quick.run_config("rllab/CartPoleSwingUp-v0", "basic",
+                                algo)["options"].get("samples_per_iteration") is None
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("extends: paper\nalgorithms:\n  cem:\n    kind: blackbox\n"
+                   "    iteration: {value: episodes, source: a test}\n")
+    with pytest.raises(ConfigError, match="'population'.*'samples'"):
+        load_protocol(str(bad)).run_config("rllab/CartPoleSwingUp-v0", "basic", "cem")

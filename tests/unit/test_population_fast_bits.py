@@ -140,7 +140,8 @@ def test_cem_ask_draws_the_same_candidates() -> None:
 
 
 def test_two_paper_cem_iterations_give_the_same_parameters(monkeypatch) -> None:
-    cfg = load_protocol("paper").run_config(TASK, "basic", "cem", iterations=2)
+    # 2,500 samples an iteration (several populations each: early episodes are short)
+    cfg = load_protocol("paper").run_config(TASK, "basic", "cem", iterations=2, batch_size=2500)
     opts = {**cfg["options"], "total_timesteps": 6000}
     env = _make_env(cfg["env"], cfg["horizon"], cfg["env_time_limit"])
     fast = pl.train("cem", env, seed=0, config=opts, num_threads=1)

@@ -143,12 +143,18 @@ algorithms:
         source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: all 11 Fisher-vector products of an iteration on one 10% draw of the batch; gradient, losses and line search full-batch; 1.0 only from 8725118 (2016-09-29)"
   cem:
     kind: blackbox
+    iteration:
+      value: samples
+      source: "rllab 450f0f7 algos/cem.py with batch_size set (the protocol's 50,000 samples per iteration, as every algorithm gets): run_collect draws vectors until their paths total batch_size steps (criterion 'samples', ~100 at 500-step paths, more when episodes end early); the 5 elites (int(n_samples 100 x best_frac 0.05)) from all of them; n_itr 500 such iterations"
     options:
       fitness:
         value: discounted
         source: "rllab 450f0f7 (first public commit) algos/cem.py: each sampled vector's fitness is its one path's discounted return from t = 0 (discount 0.99)"
   cmaes:
     kind: blackbox
+    iteration:
+      value: samples
+      source: "rllab 450f0f7 algos/cma_es.py with batch_size set (the protocol's 50,000 samples per iteration, as every algorithm gets): es.ask in chunks until the paths total batch_size steps, all candidates up to that one told at once (cma weighs the mu best and the worst; ~100 at 500-step paths against popsize 30); n_itr 500 such iterations"
     options:
       fitness:
         value: discounted

@@ -58,6 +58,7 @@ algorithms:
       actor_learning_rate: {value: 1.0e-4, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   cem:
     kind: blackbox
+    iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
     options:
       popsize:
         value: 20
@@ -68,6 +69,7 @@ algorithms:
       fitness: {value: undiscounted, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
   cmaes:
     kind: blackbox
+    iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
     options:
       fitness: {value: undiscounted, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       hidden:
