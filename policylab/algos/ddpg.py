@@ -12,12 +12,16 @@ A deterministic actor μ_φ(s) and a critic Q_θ(s, a), each with a Polyak-avera
 Exploration adds Ornstein–Uhlenbeck (the paper's choice) or Gaussian noise to μ_φ(s). Box
 actions only (the policy's [−1, 1]; the environment rescales). Both losses share one backward
 pass; the actor reads the critic through constant weights, so its gradient reaches φ only.
+
+Speed: ``update='auto'`` runs the same update with its backward written out
+(:mod:`policylab.fast.ddpg`: the same kernels in the same order, no autograd graph; bit for bit
+the autograd update, ``tests/unit/test_ddpg_fast.py``); ``'autograd'`` runs the definition below.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
@@ -27,6 +31,7 @@ from policylab.config import BaseConfig, in_range, non_negative, one_of, positiv
 from policylab.data.replay import ReplayBatch, ReplayBuffer
 from policylab.envs.spaces import obs_dim
 from policylab.explore import OUNoise, make_noise
+from policylab.fast.ddpg import Step, choose_step
 from policylab.nn.qnets import (
     DeterministicActor,
     EnsembleQ,
@@ -43,6 +48,7 @@ if TYPE_CHECKING:
 
 @dataclass
 class Config(BaseConfig):
+    speed_options: ClassVar[frozenset[str]] = frozenset({"update"})
     total_timesteps: int = 20_000
     """Environment steps to train for, summed over all environment copies."""
     learning_rate: float = 1e-3
@@ -85,6 +91,10 @@ class Config(BaseConfig):
     """Horizon n of the bootstrapped return."""
     log_interval: int = 1_000
     """Env steps per logged iteration (checkpoints land on these boundaries)."""
+    update: str = "auto"
+    """How a gradient step is computed: 'auto' (policylab.fast.ddpg's written-out backward where
+    the networks allow it, else autograd) or 'autograd'. The same numbers bit for bit; not part
+    of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
@@ -95,6 +105,7 @@ class Config(BaseConfig):
         in_range(self, "gamma", 0.0, 1.0)
         in_range(self, "tau", 0.0, 1.0, lo_open=True)
         one_of(self, "noise_type", ("gaussian", "ou"))
+        one_of(self, "update", ("auto", "autograd"))
         for name in ("actor_learning_rate", "critic_learning_rate"):
             if getattr(self, name) is not None:
                 positive(self, name)
@@ -123,12 +134,17 @@ STATS = ("q_loss", "pi_loss", "q_mean")
 
 # ----------------------------------------------------------------------------- update
 def update(cfg: Config, nets: tuple, opt: torch.optim.Optimizer, replay: ReplayBuffer,
-           rng: np.random.Generator, actor_opt: torch.optim.Optimizer | None = None) -> Tensor:
+           rng: np.random.Generator, actor_opt: torch.optim.Optimizer | None = None,
+           fast: Step | None = None) -> Tensor:
     """``gradient_steps`` DDPG steps; returns summed STATS. ``actor_opt``: the actor's own Adam
-    when its learning rate differs (``opt`` then holds the critic only)."""
+    when its learning rate differs (``opt`` then holds the critic only). ``fast``: the same step
+    from :func:`policylab.fast.ddpg.choose_step` (None: autograd on ``ddpg_loss``)."""
     actor, actor_target, critic, critic_target = nets
     total = torch.zeros(len(STATS))
     for _ in range(cfg.gradient_steps):
+        if fast is not None:
+            total += fast(replay.sample(cfg.batch_size, rng))
+            continue
         loss, stats = ddpg_loss(actor, actor_target, critic, critic_target,
                                 replay.sample(cfg.batch_size, rng))
         loss.backward()
@@ -180,6 +196,7 @@ def _train(cfg: Config, run: Run) -> DeterministicActor:
               **({} if actor_opt is None else {"actor_optimizer": actor_opt}))
     rng = run.np_rng
     nets = (actor, actor_target, critic, critic_target)
+    fast = choose_step(cfg, nets, opt, actor_opt)  # None: the autograd update
     steps_per_iter = max(1, cfg.log_interval // N)
     obs = run.env.reset()
     while not run.done:
@@ -197,7 +214,7 @@ def _train(cfg: Config, run: Run) -> DeterministicActor:
             obs = tr.obs
             if (run.timesteps >= cfg.learning_starts
                     and (run.timesteps // N) % cfg.train_frequency == 0):
-                total += update(cfg, nets, opt, replay, rng, actor_opt)
+                total += update(cfg, nets, opt, replay, rng, actor_opt, fast)
                 n += cfg.gradient_steps
             if run.done:
                 break
