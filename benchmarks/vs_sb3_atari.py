@@ -15,13 +15,25 @@ Three measurements, each printed with its ratio (policylab / peer):
    is installed.
 
 Both libraries train on ``PongNoFrameskip-v4`` (no sticky actions: what SB3's AtariWrapper is
-meant for), with ``--threads`` torch threads each; fps = env steps / wall seconds of ``learn``
-(SB3's env creation excluded, policylab's included), and env steps per CPU second (this
-process's threads plus SB3's joined worker processes: what other load on the machine barely
-moves). Needs the ``bench`` and ``atari`` extras (envpool: ``pip install envpool``). The
-numbers depend on what else the machine runs: run it pinned and alone where you can, e.g.
+meant for), with ``--threads`` torch threads each. Three rates per training run:
 
-    taskset -c 0,1 python benchmarks/vs_sb3_atari.py --threads 2
+- **steady**: env steps / wall seconds after the warm-up (PPO: from the end of the first
+  iteration; DQN: from ``learning_starts`` + 1,000 steps) to the end, taken from each library's
+  own callback (policylab's ``callback``, SB3's ``_on_rollout_start``): the same iterations on
+  both sides, no set-up — what a long run gets;
+- **run**: env steps / wall seconds of the whole call (SB3's env and model creation excluded,
+  policylab's included);
+- **per CPU s**: env steps per CPU second of the whole call (this process's threads plus SB3's
+  joined worker processes).
+
+Before timing, one throwaway optimizer imports ``torch._dynamo`` (~2.4 s here), which every
+``torch.optim`` optimizer loads when it is first built — inside policylab's ``train`` but before
+SB3's ``learn``. ``--nchw`` adds a policylab row with the Nature CNN's channels_last layout off
+(the layout before it was added), in the same process run. Needs the ``bench`` and ``atari``
+extras (envpool: ``pip install envpool``). The numbers depend on what else the machine runs: run
+it pinned and alone where you can, e.g.
+
+    taskset -c 0 python benchmarks/vs_sb3_atari.py --threads 1 --skip envs --nchw
 """
 
 from __future__ import annotations
@@ -67,16 +79,48 @@ def _game(**kwargs):
     return gym.make(GAME, **kwargs)
 
 
-def ppo_policylab(steps: int, seed: int) -> tuple[float, float]:
+class Rates:
+    """Whole-call wall and CPU clocks plus (time, env steps) marks from a training callback."""
+
+    def __init__(self, steps: int, warm: int) -> None:
+        self.steps, self.warm = steps, warm
+        self.marks: list[tuple[float, int]] = []
+
+    def mark(self, timesteps: int) -> None:
+        self.marks.append((time.perf_counter(), int(timesteps)))
+
+    def result(self, clock: Clock) -> tuple[float, float, float]:
+        """(steady fps, whole-run fps, per CPU second)."""
+        end = clock.t + clock.wall
+        t0, s0 = next((t, n) for t, n in self.marks if n >= self.warm)
+        fps, cpu_fps = clock.rates(self.steps)
+        return (self.steps - s0) / (end - t0), fps, cpu_fps
+
+
+def ppo_policylab(steps: int, seed: int) -> tuple[float, float, float]:
     import policylab as pl
 
+    r = Rates(steps, warm=8 * 128)
     with Clock() as c:
         pl.train("ppo", GAME, preset="zoo-atari-ppo", total_timesteps=steps, seed=seed,
-                 num_threads=None)
-    return c.rates(steps)
+                 num_threads=None, callback=lambda run: r.mark(run.timesteps))
+    return r.result(c)
 
 
-def ppo_sb3(steps: int, seed: int) -> tuple[float, float]:
+def _sb3_marks(r: Rates):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Marks(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            r.mark(self.num_timesteps)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return Marks()
+
+
+def ppo_sb3(steps: int, seed: int) -> tuple[float, float, float]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_atari_env
     from stable_baselines3.common.vec_env import SubprocVecEnv, VecFrameStack
@@ -85,22 +129,26 @@ def ppo_sb3(steps: int, seed: int) -> tuple[float, float]:
                         n_stack=4)
     model = PPO("CnnPolicy", env, n_steps=128, batch_size=256, n_epochs=4, learning_rate=2.5e-4,
                 clip_range=0.1, ent_coef=0.01, vf_coef=0.5, seed=seed, verbose=0)
+    r = Rates(steps, warm=8 * 128)
     with Clock() as c:
-        model.learn(steps)
+        model.learn(steps, callback=_sb3_marks(r))
+        r.mark(steps)
         env.close()  # joins the workers, so their CPU time is counted
-    return c.rates(steps)
+    return r.result(c)
 
 
-def dqn_policylab(steps: int, starts: int, seed: int) -> tuple[float, float]:
+def dqn_policylab(steps: int, starts: int, seed: int) -> tuple[float, float, float]:
     import policylab as pl
 
+    r = Rates(steps, warm=starts + 1000)
     with Clock() as c:
         pl.train("dqn", GAME, preset="zoo-atari-dqn", total_timesteps=steps, seed=seed,
-                 learning_starts=starts, num_threads=None)
-    return c.rates(steps)
+                 learning_starts=starts, num_threads=None,
+                 callback=lambda run: r.mark(run.timesteps))
+    return r.result(c)
 
 
-def dqn_sb3(steps: int, starts: int, seed: int) -> tuple[float, float]:
+def dqn_sb3(steps: int, starts: int, seed: int) -> tuple[float, float, float]:
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_atari_env
     from stable_baselines3.common.vec_env import VecFrameStack
@@ -110,10 +158,22 @@ def dqn_sb3(steps: int, starts: int, seed: int) -> tuple[float, float]:
                 learning_starts=starts, target_update_interval=1000, train_freq=4,
                 gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01,
                 optimize_memory_usage=False, seed=seed, verbose=0)
+    r = Rates(steps, warm=starts + 1000)
     with Clock() as c:
-        model.learn(steps)
+        model.learn(steps, callback=_sb3_marks(r))
         env.close()
-    return c.rates(steps)
+    return r.result(c)
+
+
+def nchw(fn, *args):
+    """``fn(*args)`` with the Nature CNN in its default NCHW layout (channels_last off)."""
+    from policylab.nn.cnn import NatureCNN
+
+    NatureCNN.channels_last = False
+    try:
+        return fn(*args)
+    finally:
+        NatureCNN.channels_last = True
 
 
 def step_rate(make, n: int, steps: int) -> tuple[float, float]:
@@ -159,7 +219,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=2, help="torch threads for each library")
     ap.add_argument("--ppo-steps", type=int, default=8 * 128 * 4, help="PPO env steps")
-    ap.add_argument("--dqn-steps", type=int, default=6_000, help="DQN env steps")
+    ap.add_argument("--dqn-steps", type=int, default=4_000, help="DQN env steps")
+    ap.add_argument("--nchw", action="store_true",
+                    help="also time policylab with the Nature CNN's channels_last layout off")
     ap.add_argument("--dqn-starts", type=int, default=1_000, help="DQN learning_starts")
     ap.add_argument("--env-steps", type=int, default=300, help="vector steps per env timing")
     ap.add_argument("--copies", type=int, nargs="+", default=[8, 32])
@@ -167,14 +229,31 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    rows: list[tuple[str, tuple[float, float], tuple[float, float]]] = []
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # imports torch._dynamo: see above
+    train_rows: list[tuple[str, tuple[float, float, float], tuple[float, float, float]]] = []
     if "ppo" not in args.skip:
-        rows.append(("PPO training fps (8 envs)", ppo_policylab(args.ppo_steps, args.seed),
-                     ppo_sb3(args.ppo_steps, args.seed)))
+        peer = ppo_sb3(args.ppo_steps, args.seed)
+        if args.nchw:
+            train_rows.append(("PPO (8 envs), policylab NCHW",
+                               nchw(ppo_policylab, args.ppo_steps, args.seed), peer))
+        train_rows.append(("PPO (8 envs)", ppo_policylab(args.ppo_steps, args.seed), peer))
     if "dqn" not in args.skip:
-        rows.append(("DQN training fps (1 env)",
-                     dqn_policylab(args.dqn_steps, args.dqn_starts, args.seed),
-                     dqn_sb3(args.dqn_steps, args.dqn_starts, args.seed)))
+        peer = dqn_sb3(args.dqn_steps, args.dqn_starts, args.seed)
+        if args.nchw:
+            train_rows.append(("DQN (1 env), policylab NCHW",
+                               nchw(dqn_policylab, args.dqn_steps, args.dqn_starts, args.seed),
+                               peer))
+        train_rows.append(("DQN (1 env)",
+                           dqn_policylab(args.dqn_steps, args.dqn_starts, args.seed), peer))
+    if train_rows:
+        print(f"\n{'training fps':<30} {'steady pl':>9} {'SB3':>7} {'ratio':>6} {'run pl':>7} "
+              f"{'SB3':>7} {'ratio':>6} {'/CPU pl':>7} {'SB3':>7} {'ratio':>6}")
+        for name, ours, peer in train_rows:
+            cells = "".join(f" {a:>9.1f} {b:>7.1f} {a / b:>5.2f}x" if i == 0 else
+                            f" {a:>7.1f} {b:>7.1f} {a / b:>5.2f}x"
+                            for i, (a, b) in enumerate(zip(ours, peer, strict=True)))
+            print(f"{name:<30}{cells}")
+    rows: list[tuple[str, tuple[float, float], tuple[float, float]]] = []
     if "envs" not in args.skip:
         for n in args.copies:
             ale = step_rate(ale_vector, n, args.env_steps)
@@ -185,8 +264,9 @@ def main() -> None:
                              step_rate(envpool_vector, n, args.env_steps)))
             except ImportError:
                 print(f"envpool is not installed: no envpool row at {n} copies")
-    print(f"\n{'measurement (steps/s; per CPU s)':<60} {'policylab':>9} {'peer':>9} "
-          f"{'ratio':>6} {'/CPU pl':>9} {'/CPU peer':>9} {'ratio':>6}")
+    if rows:
+        print(f"\n{'measurement (steps/s; per CPU s)':<60} {'policylab':>9} {'peer':>9} "
+              f"{'ratio':>6} {'/CPU pl':>9} {'/CPU peer':>9} {'ratio':>6}")
     for name, (ours, ours_c), (peer, peer_c) in rows:
         print(f"{name:<60} {ours:>9.1f} {peer:>9.1f} {ours / peer:>5.2f}x {ours_c:>9.1f} "
               f"{peer_c:>9.1f} {ours_c / peer_c:>5.2f}x")
