@@ -6,9 +6,11 @@ Trains DDPG as ``policylab bench --protocol paper`` runs it on rllab Cart-Pole B
 duan2016-ddpg preset under the paper protocol: 400-300 ReLU actor and critic, batch 32, one
 update per env step, τ 0.001, Adam 1e-3 for both, rewards × 0.1, OU noise), with updates from
 the first step (``learning_starts=0``), ``--steps`` env steps per measurement after one
-uncounted warm-up run, alternating ``update='autograd'`` and ``'auto'`` for ``--rounds``
-rounds; prints env steps per CPU-second, the ratio, and the floor: the step's ten 32 × 400 ×
-300 matrix products (five forwards, five backward products) timed alone. ``--profile``
+uncounted warm-up run, alternating ``update='autograd'``, ``'auto'`` (the written-out torch
+step, bit for bit) and ``'numpy'`` (the same passes in NumPy) for ``--rounds`` rounds; prints
+env steps per CPU-second, the ratios, and the floor: the step's ten 32 × 400 × 300 matrix
+products (five forwards, five backward products) timed alone, through torch (MKL, the
+reproducible branch policylab.numerics selects) and through NumPy (OpenBLAS). ``--profile``
 prints a cProfile split of one run of each path instead.
 """
 
@@ -37,10 +39,13 @@ def paper_config() -> tuple[dict, object]:
     return {**opts, "learning_starts": 0}, env
 
 
-def floor_seconds(n: int = 500) -> float:
+def floor_seconds(n: int = 500, numpy: bool = False) -> float:
     """One step's ten 400 × 300 products at batch 32 (the arithmetic no path avoids)."""
     x, w, d = torch.randn(32, 400), torch.randn(300, 400), torch.randn(32, 300)
     ops = [lambda: torch.mm(x, w.t()), lambda: torch.mm(d.t(), x), lambda: torch.mm(d, w)]
+    if numpy:
+        xn, wn, dn = x.numpy(), w.numpy(), d.numpy()
+        ops = [lambda: xn @ wn.T, lambda: dn.T @ xn, lambda: dn @ wn]
     counts = (5, 2, 3)  # forwards; weight gradients (critic, actor); input gradients
     total = 0.0
     for op, c in zip(ops, counts):
@@ -66,7 +71,7 @@ def main() -> None:
     cfg = {**opts, "total_timesteps": args.steps, "log_interval": 1000}
     pl.train("ddpg", env, seed=1, config={**cfg, "total_timesteps": 1000}, num_threads=1)
     if args.profile:
-        for mode in ("autograd", "auto"):
+        for mode in ("autograd", "auto", "numpy"):
             pr = cProfile.Profile()
             pr.enable()
             pl.train("ddpg", env, seed=0, config={**cfg, "update": mode}, num_threads=1)
@@ -74,20 +79,22 @@ def main() -> None:
             print(f"--- update={mode}")
             pstats.Stats(pr).sort_stats("tottime").print_stats(18)
         return
-    sps: dict[str, list[float]] = {"autograd": [], "auto": []}
+    sps: dict[str, list[float]] = {"autograd": [], "auto": [], "numpy": []}
     for _ in range(args.rounds):
         for mode in sps:
             t0 = time.process_time()
             pl.train("ddpg", env, seed=0, config={**cfg, "update": mode}, num_threads=1)
             sps[mode].append(args.steps / (time.process_time() - t0))
-    fl = floor_seconds()
     print(f"DDPG, paper setting, {TASK}, {args.steps} steps per run, env steps per CPU-second")
     for mode, v in sps.items():
         print(f"  update={mode:9s} " + ", ".join(f"{s:,.0f}" for s in v))
-    a, b = (sum(v) / len(v) for v in sps.values())
-    print(f"  ratio auto / autograd: {b / a:.2f}x")
-    print(f"  floor (ten 32x400x300 products alone): {fl * 1e3:.2f} ms a step = "
-          f"{1 / fl:,.0f} steps/s ({10 * 2 * 32 * 400 * 300 / fl / 1e9:.0f} GFLOP/s)")
+    mean = {k: sum(v) / len(v) for k, v in sps.items()}
+    print(f"  ratio auto / autograd: {mean['auto'] / mean['autograd']:.2f}x, "
+          f"numpy / autograd: {mean['numpy'] / mean['autograd']:.2f}x")
+    for name, np_ in (("torch/MKL", False), ("NumPy/OpenBLAS", True)):
+        fl = floor_seconds(numpy=np_)
+        print(f"  floor, {name} (ten 32x400x300 products alone): {fl * 1e3:.2f} ms a step = "
+              f"{1 / fl:,.0f} steps/s ({10 * 2 * 32 * 400 * 300 / fl / 1e9:.0f} GFLOP/s)")
 
 
 if __name__ == "__main__":

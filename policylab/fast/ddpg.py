@@ -20,8 +20,9 @@ through :func:`choose_step`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -139,12 +140,109 @@ def make_step(actor: DeterministicActor, actor_target: DeterministicActor, criti
     return step
 
 
+def _numpy_views(actor: DeterministicActor, critic: EnsembleQ) -> tuple[list, list]:
+    """(actor, critic) as fastmlp's NumPy layers ``(Wᵀ (in, out), b, code)``, zero-copy views of
+    the parameters (in-place Adam steps and ``load_state_dict`` show through)."""
+    coded = fastmlp.coded_linears(actor.net)
+    assert coded is not None
+    a = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(), code) for lin, code in coded]
+    code = _critic_code(critic)
+    last = len(critic.layers) - 1
+    c = [(layer.weight.detach().numpy()[0], layer.bias.detach().numpy()[0, 0],
+          0 if i == last else code) for i, layer in enumerate(critic.layers)]
+    return a, c
+
+
+def make_numpy_step(actor: DeterministicActor, actor_target: DeterministicActor,
+                    critic: EnsembleQ, critic_target: EnsembleQ, opt: torch.optim.Optimizer,
+                    actor_opt: torch.optim.Optimizer | None, tau: float) -> Step:
+    """``step(batch) -> STATS`` as :func:`make_step`, the passes in NumPy
+    (:func:`policylab.nn.fastmlp.numpy_layers_forward` / ``numpy_layers_backward``), Adam and
+    Polyak on the torch tensors as before.
+
+    Not the same bits as the autograd update: NumPy's OpenBLAS (one AVX2 kernel,
+    ``policylab.numerics``) orders the products' additions differently from MKL, so parameters
+    agree to float32 rounding (~1e-7 a step; the test holds 10 updates to 1e-6). What it buys:
+    MKL's reproducible branch (``MKL_CBWR=COMPATIBLE,STRICT``) runs these 32-row products ~3×
+    slower than OpenBLAS's Haswell kernel, which is itself the same on every AVX2 machine.
+    """
+    params = [*critic.parameters(), *actor.parameters()]
+    # the gradients' own buffers, reused every step (adam_step drops .grad after use)
+    grads = [np.zeros(tuple(p.shape), np.float32) for p in params]
+    n_c = 2 * len(critic.layers)
+    c_grads = [(grads[2 * i][0].T, grads[2 * i + 1][0, 0]) for i in range(len(critic.layers))]
+    a_grads = [(grads[n_c + 2 * i], grads[n_c + 2 * i + 1])
+               for i in range((len(params) - n_c) // 2)]
+    grad_tensors = [torch.from_numpy(g) for g in grads]
+    targets = [*critic_target.parameters(), *actor_target.parameters()]
+    views: dict[str, Any] = {}
+
+    def layers() -> tuple[list, list, list, list]:
+        ptrs = tuple(p.data_ptr() for p in (*params, *targets))
+        if views.get("ptrs") != ptrs:  # rebuilt where a tensor moved (.to(), reassigned .data)
+            views["ptrs"] = ptrs
+            views["online"] = _numpy_views(actor, critic)
+            views["target"] = _numpy_views(actor_target, critic_target)
+        return (*views["online"], *views["target"])
+
+    @torch.no_grad()
+    def step(b: ReplayBatch) -> Tensor:
+        a_l, c_l, at_l, ct_l = layers()
+        obs, act, nxt = b.obs.numpy(), b.act.numpy(), b.next_obs.numpy()
+        n, o_dim = obs.shape
+        mu_next = np.tanh(fastmlp.numpy_layers_forward(at_l, nxt))
+        q_next = fastmlp.numpy_layers_forward(ct_l, np.concatenate([nxt, mu_next], 1))[:, 0]
+        y = b.rew.numpy() + b.discount.numpy() * (1.0 - b.terminated.numpy()) * q_next
+        x_q = np.concatenate([obs, act], 1)
+        tape_q = [x_q]
+        q = fastmlp.numpy_layers_forward(c_l, x_q, tape_q)[:, 0]
+        tape_a = [obs]
+        mu = np.tanh(fastmlp.numpy_layers_forward(a_l, obs, tape_a))
+        x_p = np.concatenate([obs, mu], 1)
+        tape_p = [x_p]
+        q_pi = fastmlp.numpy_layers_forward(c_l, x_p, tape_p)[:, 0]
+        d = q - y
+        stats = torch.tensor([0.5 * float(np.dot(d, d)) / n, -float(q_pi.mean()),
+                              float(q.mean())])
+        fastmlp.numpy_layers_backward(c_l, c_grads, tape_q, (d / np.float32(n))[:, None])
+        # the frozen pass: ∂J_μ/∂x down to the critic's input, no weight gradients
+        delta = np.full((n, 1), -1.0 / n, np.float32)
+        for i in range(len(c_l) - 1, -1, -1):
+            w_t, _b, code = c_l[i]
+            out = tape_p[i + 1]
+            if code == 1:
+                delta = delta * (out > 0)
+            elif code == 2:
+                delta = delta * (1.0 - out * out)
+            delta = delta @ w_t.T
+        g_pre = delta[:, o_dim:] * (1.0 - mu * mu)  # through μ = tanh(·)
+        fastmlp.numpy_layers_backward(a_l, a_grads, tape_a, g_pre)
+        for p, g in zip(params, grad_tensors):
+            p.grad = g
+        adam_step(opt)
+        if actor_opt is not None:
+            adam_step(actor_opt)
+        onlines = params
+        if tau < 1.0:
+            torch._foreach_lerp_(targets, onlines, tau)
+        else:
+            torch._foreach_copy_(targets, onlines)
+        return stats
+
+    return step
+
+
 def choose_step(cfg: Config, nets: tuple, opt: torch.optim.Optimizer,
                 actor_opt: torch.optim.Optimizer | None) -> Step | None:
-    """The closed-form step for ``nets = (actor, actor_target, critic, critic_target)`` where
-    ``cfg.update == 'auto'`` and :func:`supports` holds, else None (then ``ddpg.py``'s autograd
-    update runs)."""
+    """The written-out step for ``nets = (actor, actor_target, critic, critic_target)`` where
+    :func:`supports` holds: ``cfg.update`` 'auto' :func:`make_step` (torch, bit for bit),
+    'numpy' :func:`make_numpy_step` (NumPy, to float rounding); None for 'autograd' or other
+    networks (then ``ddpg.py``'s autograd update runs)."""
     actor, actor_target, critic, critic_target = nets
-    if cfg.update != "auto" or not supports(actor, critic):
+    if cfg.update == "autograd" or not supports(actor, critic):
         return None
+    if cfg.update == "numpy" and all(p.device.type == "cpu" and p.dtype == torch.float32
+                                     for p in (*actor.parameters(), *critic.parameters())):
+        return make_numpy_step(actor, actor_target, critic, critic_target, opt, actor_opt,
+                               cfg.tau)
     return make_step(actor, actor_target, critic, critic_target, opt, actor_opt, cfg.tau)
