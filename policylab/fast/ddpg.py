@@ -13,8 +13,9 @@ gradients with respect to the critic's outputs, exact for a power-of-two batch:
     ∂J_Q/∂Q(s, a) = (Q(s, a) − y) / B,    ∂J_μ/∂Q(s, μ(s)) = −1 / B.
 
 ``tests/unit/test_ddpg_fast.py`` holds the parameters, Adam's moments and the statistics after
-several updates bit for bit equal to the autograd update. ``ddpg.py`` reaches this module
-through :func:`choose_step`.
+several updates bit for bit equal to the autograd update. :func:`make_numpy_step` runs the same
+passes in NumPy (``update='numpy'``; to float rounding, faster where MKL's reproducible branch
+is slow). ``ddpg.py`` reaches this module through :func:`choose_step`.
 """
 
 from __future__ import annotations
@@ -161,8 +162,9 @@ def make_numpy_step(actor: DeterministicActor, actor_target: DeterministicActor,
     Polyak on the torch tensors as before.
 
     Not the same bits as the autograd update: NumPy's OpenBLAS (one AVX2 kernel,
-    ``policylab.numerics``) orders the products' additions differently from MKL, so parameters
-    agree to float32 rounding (~1e-7 a step; the test holds 10 updates to 1e-6). What it buys:
+    ``policylab.numerics``) orders the products' additions differently from MKL, so gradients
+    agree to float32 rounding (~3e-7 of their norm against float64, as autograd's own), except
+    where a ReLU pre-activation within rounding of 0 switches a unit on one path only. What it buys:
     MKL's reproducible branch (``MKL_CBWR=COMPATIBLE,STRICT``) runs these 32-row products ~3×
     slower than OpenBLAS's Haswell kernel, which is itself the same on every AVX2 machine.
     """
