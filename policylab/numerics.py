@@ -26,9 +26,11 @@ MKL reads ``MKL_CBWR`` at its first call and ATen its capability at its first di
 them at ``import policylab`` works even after ``import torch``, as long as no tensor math ran
 before. :func:`configure` does this (``os.environ.setdefault``: a value in the environment wins);
 :func:`status` reports what is in force. ``POLICYLAB_NUMERICS=native`` leaves every library at its
-own default: faster large products (MKL's compatible path costs ~3× on a 50,000 × 100 × 50 product,
-nothing measurable on the small networks most algorithms use — docs/reproducibility.md), but the
-last bits, and so trained agents, then depend on the CPU.
+own default: faster products (MKL's compatible path costs ~2–3× on a product, from a 64-64
+layer to a 50,000 × 100 × 50 one and DDPG's 32 × 400 × 300; 1.2–1.5× on whole training runs —
+docs/reproducibility.md), but the last bits, and so trained agents, then depend on the CPU.
+NumPy's OpenBLAS, pinned to its Haswell kernels, keeps full speed and the same bits on every AVX2
+machine, so the speed paths for large products use it.
 """
 
 from __future__ import annotations

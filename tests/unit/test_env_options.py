@@ -55,6 +55,9 @@ def test_the_paper_protocol_runs_the_paper_variants_and_quick_keeps_the_released
     assert opts["fvp_subsample"] == 0.1 and opts["bootstrap_truncated"] is False
     ddpg = paper.run_config("rllab/CartPoleBalancing-v0", "basic", "ddpg")["options"]
     assert ddpg["actor_learning_rate"] == 1e-3
+    assert ddpg["update"] == "numpy"  # the speed path, chosen before the column ran
+    assert quick.run_config("rllab/CartPoleBalancing-v0", "basic",
+                            "ddpg")["options"]["update"] == "auto"  # as its store ran
 
 
 def test_the_paper_protocol_gives_cem_and_cmaes_rllabs_samples_per_iteration(tmp_path):

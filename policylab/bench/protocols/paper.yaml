@@ -171,3 +171,6 @@ algorithms:
       actor_learning_rate:
         value: 1.0e-3
         source: "rllab 450f0f7 algos/ddpg.py policy_learning_rate=1e-3 (1e-4 only from rll/rllab#181, 2017-11; the duan2016-ddpg preset keeps the later 1e-4 for users)"
+      update:
+        value: numpy
+        source: "ours, a speed path (outside the config hash): the update's passes through NumPy's pinned OpenBLAS, 2.3x the env steps/s of the torch update under MKL's reproducible branch (benchmarks/ddpg_update.py), equal to the autograd update to float rounding (tests/unit/test_ddpg_fast.py) and clearing the same slow learning test; chosen before any paper DDPG run, so every run of the column takes it"

@@ -56,6 +56,7 @@ algorithms:
         value: 1000
         source: "ours: 1,000 random steps before learning (paper: rllab's min_pool_size 10,000 does not fit a 10,000-step budget)"
       actor_learning_rate: {value: 1.0e-4, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+      update: {value: auto, source: "ours: the committed quick store's DDPG runs ran the torch update (auto is it, bit for bit); the paper protocol's NumPy path would reproduce them only to float rounding"}
   cem:
     kind: blackbox
     iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
