@@ -13,8 +13,9 @@ parameters are an MLP's output y = f_θ(s) the gradient is ∂L/∂θ = J_θᵀ 
 - a Categorical (y the logits, p = softmax y, e_a the one-hot action):
   ∂L/∂y_i = −c_i (e_{a_i} − p_i) + (β/B) p_i ⊙ (log p_i + H_i).
 
-J_θᵀ u is the MLP's backward pass written out (:mod:`policylab.nn.fastmlp`'s rule,
-δ_{l−1} = (δ_l W_l) ⊙ φ'(z_{l−1})), here in NumPy: its BLAS runs these tall, thin products
+J_θᵀ u is the MLP's backward pass written out (δ_{l−1} = (δ_l W_l) ⊙ φ'(z_{l−1})), run by
+:mod:`policylab.nn.fastmlp`'s one NumPy MLP (``numpy_layers_forward`` and
+``numpy_layers_backward``): its BLAS runs these tall, thin products
 (50,000 × 100 · 100 × 50) about twice as fast on one core as torch's, and nothing is recorded
 for autograd. The numbers equal autograd's up to float rounding (the products sum in another
 order; tests/unit/test_score_closed_form.py checks 1e-6 in float32 and 1e-12 in float64).
@@ -89,52 +90,23 @@ def choose(mode: str, policy: Any) -> bool:
 
 
 def _layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """``[(W (out, in), b (out,), activation code), …]``: NumPy views sharing the parameters'
-    memory (in-place optimizer updates show through)."""
-    out = []
-    for lin, act in fastmlp._layers(net) or []:
-        code = 1 if act is nn.ReLU else 2 if act is nn.Tanh else 0
-        out.append((lin.weight.detach().numpy(), lin.bias.detach().numpy(), code))
-    return out
+    """``[(Wᵀ (in, out), b (out,), activation code), …]``, :mod:`~policylab.nn.fastmlp`'s NumPy
+    layers as views sharing the parameters' memory (in-place optimizer updates show through),
+    in the parameters' own dtype (float32 or float64)."""
+    return [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(),
+             fastmlp.activation_code(act)) for lin, act in fastmlp._layers(net) or []]
 
 
 def forward(policy: Any, obs: Tensor) -> tuple[np.ndarray, list[np.ndarray]]:
-    """The actor network's output y ``(B, out)`` and each linear layer's input (the tape)."""
+    """The actor network's output y ``(B, out)`` and the tape ``[x, h_1, …, y]`` that
+    :func:`~policylab.nn.fastmlp.numpy_layers_backward` reads."""
     net = _net(policy)
     assert net is not None, "score.forward needs a policy that score.supports()"
     layers = _layers(net)
-    h = policy._flat(obs).detach().numpy().astype(layers[0][0].dtype, copy=False)
-    inputs = []
-    for W, b, code in layers:
-        inputs.append(h)
-        h = h @ W.T
-        h += b
-        if code == 1:
-            np.maximum(h, 0.0, out=h)
-        elif code == 2:
-            np.tanh(h, out=h)
-    return h, inputs
-
-
-def _backward(layers: list[tuple[np.ndarray, np.ndarray, int]], inputs: list[np.ndarray],
-              y: np.ndarray, grad_y: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(∂L/∂W_l, ∂L/∂b_l), …]`` from ``grad_y = ∂L/∂y`` (the module docstring's rule)."""
-    grads: list[tuple[np.ndarray, np.ndarray]] = []
-    delta = grad_y
-    n = len(layers)
-    for i in range(n - 1, -1, -1):
-        W, _, code = layers[i]
-        out = inputs[i + 1] if i + 1 < n else y
-        if code == 2:  # tanh' = 1 − h²
-            d = np.multiply(out, out)
-            np.subtract(1.0, d, out=d)
-            delta = np.multiply(delta, d, out=d)
-        elif code == 1:  # ReLU' = 1[h > 0]
-            delta = np.where(out > 0, delta, 0.0).astype(delta.dtype, copy=False)
-        grads.append((delta.T @ inputs[i], delta.sum(axis=0)))
-        if i > 0:
-            delta = delta @ W
-    return grads[::-1]
+    x = policy._flat(obs).detach().numpy().astype(layers[0][0].dtype, copy=False)
+    tape = [x]
+    y = fastmlp.numpy_layers_forward(layers, x, outputs=tape)
+    return y, tape
 
 
 def weighted_logp_backward(policy: Any, obs: Tensor, act: Tensor, coef: Tensor,
@@ -148,7 +120,7 @@ def weighted_logp_backward(policy: Any, obs: Tensor, act: Tensor, coef: Tensor,
     assert net is not None, "weighted_logp_backward needs a policy that score.supports()"
     layers = _layers(net)
     dtype = layers[0][0].dtype
-    y, inputs = forward(policy, obs)
+    y, tape = forward(policy, obs)
     B = y.shape[0]
     c = coef.detach().numpy().astype(dtype, copy=False)
     ent_coef = float(ent_coef)
@@ -176,10 +148,12 @@ def weighted_logp_backward(policy: Any, obs: Tensor, act: Tensor, coef: Tensor,
         log_std_grad = -(c @ (sq - 1.0)) - ent_coef
         entropy = float(log_std.sum() + (0.5 + _HALF_LOG_2PI) * y.shape[1])
     nll = -float(c @ logp)
-    grads = _backward(layers, inputs, y, grad_y.astype(dtype, copy=False))
+    grads = [(np.empty((w_t.shape[1], w_t.shape[0]), dtype), np.empty(w_t.shape[1], dtype))
+             for w_t, _, _ in layers]  # (∂W (out, in), ∂b) per layer, written by the backward
+    fastmlp.numpy_layers_backward(layers, grads, tape, grad_y.astype(dtype, copy=False))
     for (lin, _), (gW, gb) in zip(fastmlp._layers(net) or [], grads):
-        lin.weight.grad = torch.from_numpy(np.ascontiguousarray(gW))
-        lin.bias.grad = torch.from_numpy(np.ascontiguousarray(gb))
+        lin.weight.grad = torch.from_numpy(gW)
+        lin.bias.grad = torch.from_numpy(gb)
     if log_std_grad is not None:
         policy.pi.log_std.grad = torch.from_numpy(
             np.ascontiguousarray(log_std_grad, dtype=dtype))

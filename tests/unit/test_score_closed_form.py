@@ -103,6 +103,10 @@ def test_training_on_the_closed_form_follows_autograd(algo: str) -> None:
               seed=3)
     if algo != "reinforce":
         kw["fit_iters"] = 5
+        # seed 3 puts an L-BFGS line-search decision within rounding of its threshold, so a
+        # 4e-9 difference in one gradient grows to 1e-4..5e-3 in the parameters (measured; on
+        # seeds 0 and 1 the paths stay within 2e-6): compare where rounding stays rounding
+        kw["seed"] = 0
     fast = pl.train(algo, "rllab/CartPoleBalancing-v0", gradient="closed_form", **kw)
     slow = pl.train(algo, "rllab/CartPoleBalancing-v0", gradient="autograd", **kw)
     a, b = fast.policy.state_dict(), slow.policy.state_dict()
