@@ -28,7 +28,7 @@ steps_per_second:
     trpo: {rllab/AcrobotSwingUp-v0: 59945, rllab/CartPoleBalancing-v0: 65358, rllab/CartPoleSwingUp-v0: 48506, rllab/DoubleInvertedPendulum-v0: 16409, rllab/MountainCar-v0: 36127}
     cem: {rllab/AcrobotSwingUp-v0: 352901, rllab/CartPoleBalancing-v0: 304933, rllab/CartPoleSwingUp-v0: 252166, rllab/DoubleInvertedPendulum-v0: 22573, rllab/MountainCar-v0: 126843}
     cmaes: {rllab/CartPoleBalancing-v0: 6055}
-    ddpg: {rllab/CartPoleBalancing-v0: 145}
+    ddpg: {rllab/CartPoleBalancing-v0: 425}
 
 # Env steps per CPU second of each task alone, uniform random actions at the protocol's copies
 # per step (benchmarks/env_speeds.py, one core, 2026-12-15, same loaded machine, Numba kernels
