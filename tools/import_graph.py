@@ -48,11 +48,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 )
 """Bottom-up. ``policylab`` itself (``import policylab as pl``) sits with the api."""
 
-ALLOWED_UPWARD: dict[tuple[str, str], str] = {
-    ("policylab.data.ray_sampler", "policylab.blackbox.population"):
-        "the Ray population sampler evaluates black-box populations on Ray actors; it belongs "
-        "beside blackbox/population.py (owned by the speed work this session; move it there)",
-}
+ALLOWED_UPWARD: dict[tuple[str, str], str] = {}
 """Module → module imports that go up a layer, each with the reason it is allowed for now."""
 
 ALGORITHM_ON_ALGORITHM: dict[tuple[str, str], str] = {

@@ -439,7 +439,7 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
     ``run.add_timesteps`` / ``run.add_episodes``. Call ``run.track(policy=..., es=...)`` first.
 
     With ``num_workers = w ≥ 1`` in the config, ``w`` Ray actors evaluate contiguous shares of
-    the members (:class:`policylab.data.ray_sampler.RayPopulation`), with the same numbers.
+    the members (:class:`policylab.blackbox.ray_population.RayPopulation`), with the same numbers.
 
     The config's ``fitness`` (default 'undiscounted') picks what ``es.tell`` ranks: each
     member's mean Σ r_t, or 'discounted', Σ γ^t r_t from t = 0 with the config's ``gamma``.
@@ -461,7 +461,7 @@ def run_search(run: Run, policy: nn.Module, es: Any, episodes_per_member: int = 
     pool: Any = None
     venv: Any = None
     if workers != 0:  # Ray actors evaluate shares of the members
-        from policylab.data.ray_sampler import RayPopulation
+        from policylab.blackbox.ray_population import RayPopulation
 
         pool = run.worker_pool = RayPopulation(run.env_spec, policy, es.popsize, k, workers,
                                                seed=run.seed, note=run.note)

@@ -17,8 +17,9 @@ import torch
 import policylab as pl
 from policylab.blackbox.params import ParamView
 from policylab.blackbox.population import DeterministicPolicy, evaluate_population
+from policylab.blackbox.ray_population import RayPopulation
 from policylab.blackbox.recurrent_population import RecurrentDeterministicPolicy
-from policylab.data.ray_sampler import RayPopulation, RaySampler
+from policylab.data.ray_sampler import RaySampler
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences
 from policylab.envs import make_vec
 from policylab.errors import ConfigError
