@@ -28,9 +28,9 @@ repeatable; with ``num_workers=1`` the same seed gives the same numbers.
 from __future__ import annotations
 
 import math
-import queue as queue_mod
 import traceback
 from dataclasses import dataclass
+from multiprocessing import connection as mp_connection
 from typing import Any, ClassVar
 
 import numpy as np
@@ -252,40 +252,46 @@ class _Report:
 
 # ----------------------------------------------------------------------------- processes backend
 def _process_worker(rank: int, seed: int, cfg: Config, env: Any, spaces: tuple[Any, Any],
-                    shared: ActorCritic, opt: torch.optim.Optimizer, counter: Any, stop: Any,
-                    reports: Any, norm_state: dict[str, np.ndarray] | None = None) -> None:
-    """One Hogwild actor-learner: sync θ' ← θ, rollout, dθ, step the shared optimizer."""
+                    shared: ActorCritic, opt: torch.optim.Optimizer, counts: Any, stop: Any,
+                    reports: Any, norm_state: dict[str, np.ndarray] | None = None,
+                    start_steps: int = 0) -> None:
+    """One Hogwild actor-learner: sync θ' ← θ, rollout, dθ, step the shared optimizer.
+
+    ``counts[rank]`` is this worker's env steps (only it writes that slot: a worker killed
+    mid-update holds no lock the others wait on); ``reports`` its own pipe to the learner."""
+    def steps() -> int:
+        return start_steps + sum(counts)
+
     try:
         actor = ActorLearner(cfg, env, seed, *spaces, norm_state)
         local = list(actor.policy.parameters())
         params = list(shared.parameters())
         rep = _Report()
-        while counter.value < cfg.total_timesteps and not stop.is_set():
+        while steps() < cfg.total_timesteps and not stop.is_set():
             with torch.no_grad():
                 for q, p in zip(local, params):
                     q.copy_(p)  # θ' ← θ
             stats = actor.step()
             if cfg.anneal_lr:
-                frac = max(0.0, 1.0 - counter.value / cfg.total_timesteps)
+                frac = max(0.0, 1.0 - steps() / cfg.total_timesteps)
                 for g in opt.param_groups:
                     g["lr"] = g.get("base_lr", cfg.learning_rate) * frac
             for p, q in zip(params, local):
                 p.grad = q.grad  # this process's dθ; .grad is never shared between processes
             opt.step()  # Hogwild: no lock around the parameter update
-            with counter.get_lock():
-                counter.value += actor.steps_per_update
+            counts[rank] += actor.steps_per_update
             rep.add(stats, actor.steps_per_update)
             if rep.steps >= cfg.log_interval:
-                reports.put(("report", rank, rep.steps, *actor.pop_episodes(), rep.means(),
-                             actor.norm_stats()))
+                reports.send(("report", rank, rep.steps, *actor.pop_episodes(), rep.means(),
+                              actor.norm_stats()))
                 rep = _Report()
         if rep.updates:
-            reports.put(("report", rank, rep.steps, *actor.pop_episodes(), rep.means(),
-                         actor.norm_stats()))
-        reports.put(("done", rank))
+            reports.send(("report", rank, rep.steps, *actor.pop_episodes(), rep.means(),
+                          actor.norm_stats()))
+        reports.send(("done", rank))
     except BaseException as e:  # sent to the learner, which raises it there
         kind = type(e).__name__ if isinstance(e, PolicylabError) else ""
-        reports.put(("error", rank, kind, str(e) if kind else traceback.format_exc()))
+        reports.send(("error", rank, kind, str(e) if kind else traceback.format_exc()))
 
 
 def _raise_worker_error(rank: int, kind: str, text: str) -> None:
@@ -336,8 +342,11 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
     opt = make_shared_optimizer(cfg, param_groups(cfg, policy), ctx.Lock())
     run.track(policy=policy, optimizer=opt)  # resuming: loaded into the shared tensors
     opt.share_memory()
-    counter = ctx.Value("q", run.timesteps)  # env steps of all workers (its own lock)
-    stop, reports = ctx.Event(), ctx.Queue()
+    # one step count and one report pipe per worker, no lock shared between workers: a worker
+    # SIGKILLed while holding one (a queue's write lock, a counter's) would stall the others
+    counts = ctx.Array("q", cfg.num_workers, lock=False)
+    stop = ctx.Event()
+    pipes: dict[int, Any] = {}  # rank → the learner's end of that worker's pipe
     spaces = (run.observation_space, run.action_space)
     restarts = [0] * cfg.num_workers
     start_steps = run.timesteps
@@ -345,21 +354,32 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
 
     def start(rank: int) -> Any:
         seed = worker_seed(run.seed, rank, restarts[rank], start_steps)
+        recv, send = ctx.Pipe(duplex=False)
         p = ctx.Process(target=_process_worker, daemon=True, name=f"a3c-worker-{rank}",
-                        args=(rank, seed, cfg, run.env_spec, spaces, policy, opt, counter,
-                              stop, reports, _norm_state(run)))
+                        args=(rank, seed, cfg, run.env_spec, spaces, policy, opt, counts,
+                              stop, send, _norm_state(run), start_steps))
         p.start()
+        send.close()  # the worker's copy is the only writer: its death reads as EOF here
+        pipes[rank] = recv
         return p
+
+    def counter() -> int:
+        return start_steps + sum(counts)
+
+    def messages(timeout: float) -> list[tuple]:
+        out = []
+        for conn in mp_connection.wait(list(pipes.values()), timeout=timeout):
+            try:
+                out.append(conn.recv())
+            except (EOFError, OSError):  # that worker is gone; the liveness check restarts it
+                pipes.pop(next(r for r, c in pipes.items() if c is conn)).close()
+        return out
 
     procs = [start(rank) for rank in range(cfg.num_workers)]
     finished: set[int] = set()
     try:
         while len(finished) < len(procs):
-            try:
-                msg = reports.get(timeout=0.5)
-            except queue_mod.Empty:
-                pass
-            else:
+            for msg in messages(0.5):
                 if msg[0] == "report":
                     _log_report(run, msg, norms)
                     if run.done:
@@ -371,7 +391,7 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
             for rank, p in enumerate(procs):  # a worker that died: start a new one
                 if rank in finished or p.is_alive():
                     continue
-                if counter.value >= cfg.total_timesteps or stop.is_set():
+                if counter() >= cfg.total_timesteps or stop.is_set():
                     finished.add(rank)
                 elif restarts[rank] >= MAX_RESTARTS:
                     raise PolicylabError(
@@ -384,15 +404,15 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
                     run.note(f"A3C worker {rank} (pid {p.pid}) died with exit code "
                              f"{p.exitcode}; restarted it as pid {procs[rank].pid} from the "
                              "shared parameters")
-        while True:  # reports a worker sent just before the last liveness check
-            try:
-                msg = reports.get(timeout=0.1)
-            except queue_mod.Empty:
+        while pipes:  # reports a worker sent just before the last liveness check
+            msgs = messages(0.1)
+            if not msgs:
                 break
-            if msg[0] == "report":
-                _log_report(run, msg, norms)
-        if counter.value > run.timesteps:  # steps of a lost worker that it never reported
-            run.add_timesteps(counter.value - run.timesteps)
+            for msg in msgs:
+                if msg[0] == "report":
+                    _log_report(run, msg, norms)
+        if counter() > run.timesteps:  # steps of a lost worker that it never reported
+            run.add_timesteps(counter() - run.timesteps)
     finally:
         stop.set()
         for p in procs:
@@ -400,8 +420,8 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
             if p.is_alive():
                 p.terminate()
                 p.join(timeout=5)
-        reports.close()
-        reports.join_thread()
+        for conn in pipes.values():
+            conn.close()
 
 
 # ----------------------------------------------------------------------------- Ray backend
