@@ -28,7 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from policylab.nn import fastmlp
-from policylab.nn.qnets import DeterministicActor, EnsembleQ, adam_step
+from policylab.nn.qnets import DeterministicActor, EnsembleQ, adam_step, polyak_tensors
 
 if TYPE_CHECKING:  # types only: the algorithm file imports this module, not the reverse
     from policylab.algos.ddpg import Config
@@ -96,7 +96,7 @@ def make_step(actor: DeterministicActor, actor_target: DeterministicActor, criti
     code = _critic_code(critic)
     t_code = _critic_code(critic_target)
     assert code is not None and t_code is not None, "make_step needs supports(actor, critic)"
-    # Polyak over both pairs in one foreach call (per tensor the same lerp as qnets.polyak)
+    # Polyak over both pairs in one foreach call, the parameters listed once
     targets = [*critic_target.parameters(), *actor_target.parameters()]
     onlines = [*critic.parameters(), *actor.parameters()]
 
@@ -132,10 +132,7 @@ def make_step(actor: DeterministicActor, actor_target: DeterministicActor, criti
         adam_step(opt)
         if actor_opt is not None:
             adam_step(actor_opt)
-        if tau < 1.0:
-            torch._foreach_lerp_(targets, onlines, tau)
-        else:
-            torch._foreach_copy_(targets, onlines)
+        polyak_tensors(targets, onlines, tau)
         return torch.stack([q_loss, pi_loss, q.mean()])
 
     return step
@@ -144,9 +141,7 @@ def make_step(actor: DeterministicActor, actor_target: DeterministicActor, criti
 def _numpy_views(actor: DeterministicActor, critic: EnsembleQ) -> tuple[list, list]:
     """(actor, critic) as fastmlp's NumPy layers ``(Wᵀ (in, out), b, code)``, zero-copy views of
     the parameters (in-place Adam steps and ``load_state_dict`` show through)."""
-    coded = fastmlp.coded_linears(actor.net)
-    assert coded is not None
-    a = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(), code) for lin, code in coded]
+    a = fastmlp.numpy_layers(actor.net)
     code = _critic_code(critic)
     last = len(critic.layers) - 1
     c = [(layer.weight.detach().numpy()[0], layer.bias.detach().numpy()[0, 0],
@@ -208,27 +203,16 @@ def make_numpy_step(actor: DeterministicActor, actor_target: DeterministicActor,
                               float(q.mean())])
         fastmlp.numpy_layers_backward(c_l, c_grads, tape_q, (d / np.float32(n))[:, None])
         # the frozen pass: ∂J_μ/∂x down to the critic's input, no weight gradients
-        delta = np.full((n, 1), -1.0 / n, np.float32)
-        for i in range(len(c_l) - 1, -1, -1):
-            w_t, _b, code = c_l[i]
-            out = tape_p[i + 1]
-            if code == 1:
-                delta = delta * (out > 0)
-            elif code == 2:
-                delta = delta * (1.0 - out * out)
-            delta = delta @ w_t.T
-        g_pre = delta[:, o_dim:] * (1.0 - mu * mu)  # through μ = tanh(·)
+        g_x = fastmlp.numpy_layers_backward(c_l, None, tape_p,
+                                            np.full((n, 1), -1.0 / n, np.float32))
+        g_pre = g_x[:, o_dim:] * (1.0 - mu * mu)  # through μ = tanh(·)
         fastmlp.numpy_layers_backward(a_l, a_grads, tape_a, g_pre)
         for p, g in zip(params, grad_tensors):
             p.grad = g
         adam_step(opt)
         if actor_opt is not None:
             adam_step(actor_opt)
-        onlines = params
-        if tau < 1.0:
-            torch._foreach_lerp_(targets, onlines, tau)
-        else:
-            torch._foreach_copy_(targets, onlines)
+        polyak_tensors(targets, params, tau)
         return stats
 
     return step

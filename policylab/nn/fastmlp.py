@@ -20,8 +20,9 @@ Acting runs one forward pass on a handful of observations per environment step, 
 call costs several µs of dispatch whatever the size: :func:`numpy_forward` computes the same
 network with NumPy on zero-copy views of the (CPU) parameters, ~3× faster at batch 1-8.
 :func:`numpy_layers_forward` / :func:`numpy_layers_backward` are the one NumPy MLP of the
-package: acting, population evaluation (``blackbox/population.py``) and PPO's NumPy step
-(``policylab/fast/ppo.py``) all run it.
+package: acting, population evaluation (``blackbox/population.py``), the closed-form score
+gradients (``nn/score.py``), PPO's NumPy step (``policylab/fast/ppo.py``) and DDPG's
+(``policylab/fast/ddpg.py``) all run it, on :func:`numpy_layers`' views.
 """
 
 from __future__ import annotations
@@ -212,11 +213,18 @@ def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]
     views = None
     if all(lin.weight.device.type == "cpu" and lin.weight.dtype == torch.float32
            for lin, _ in layers):
-        # views: in-place optimizer steps and load_state_dict show through without a copy
-        views = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(), activation_code(act))
-                 for lin, act in layers]
+        views = numpy_layers(net)
     _VIEWS[net] = (ptrs, layers, views)
     return views
+
+
+def numpy_layers(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """``[(Wᵀ (in, out), b (out,), activation code), …]`` of a :func:`supports` network on the
+    CPU, in its own dtype: zero-copy views, so in-place optimizer steps and ``load_state_dict``
+    show through (the layers :func:`numpy_layers_forward` / :func:`numpy_layers_backward` take).
+    """
+    return [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(), code)
+            for lin, code in coded_linears(net) or []]
 
 
 def numpy_supports(net: nn.Module) -> bool:
@@ -259,11 +267,13 @@ def numpy_layers_forward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
 
 
 def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
-                          grads: Sequence[tuple[np.ndarray, np.ndarray]],
-                          outputs: list[np.ndarray], delta: np.ndarray) -> None:
+                          grads: Sequence[tuple[np.ndarray, np.ndarray]] | None,
+                          outputs: list[np.ndarray], delta: np.ndarray) -> np.ndarray | None:
     """:func:`mlp_backward` in NumPy for one network: from ``delta = ∂L/∂y`` ``(B, out_dim)``
     write ∂L/∂W_l = δ_lᵀ h_{l−1} and ∂L/∂b_l = Σ δ_l into ``grads`` (``(∂W (out, in), ∂b)``
     per layer, e.g. views of one flat gradient vector); δ_{l−1} = (δ_l W_l) ⊙ φ'.
+    ``grads=None``: no weight gradients (a network read with constant weights); returns
+    ∂L/∂x ``(B, in_dim)`` instead.
 
     ``outputs`` is the tape of ``numpy_layers_forward(layers, x, outputs=[x])``; tanh layers'
     entries are overwritten (φ' computed in place on them).
@@ -271,7 +281,6 @@ def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
     ones = None
     for i in range(len(layers) - 1, -1, -1):
         w_t, _b, code = layers[i]
-        gw, gb = grads[i]
         out = outputs[i + 1]
         if code == 1:
             delta = delta * (out > 0)
@@ -279,9 +288,12 @@ def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
             np.multiply(out, out, out=out)
             np.subtract(1.0, out, out=out)
             delta = np.multiply(delta, out, out=out)
-        np.matmul(delta.T, outputs[i], out=gw)
-        if ones is None:
-            ones = np.ones(delta.shape[0], delta.dtype)
-        np.matmul(ones, delta, out=gb)  # Σ_rows δ as a product: ~5× faster than np.sum
-        if i > 0:
+        if grads is not None:
+            gw, gb = grads[i]
+            np.matmul(delta.T, outputs[i], out=gw)
+            if ones is None:
+                ones = np.ones(delta.shape[0], delta.dtype)
+            np.matmul(ones, delta, out=gb)  # Σ_rows δ as a product: ~5× faster than np.sum
+        if i > 0 or grads is None:
             delta = delta @ w_t.T
+    return None if grads is not None else delta

@@ -29,7 +29,7 @@ from policylab.nn.mlp import make_activation
 from policylab.optim.fused import adam_state_lists
 
 __all__ = ["DeterministicActor", "EnsembleLinear", "EnsembleQ", "QNetwork", "TanhGaussianActor",
-           "adam", "adam_step", "dense", "flush_denormal", "polyak"]
+           "adam", "adam_step", "dense", "flush_denormal", "polyak", "polyak_tensors"]
 
 
 def dense(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "relu"
@@ -280,8 +280,12 @@ def flush_denormal() -> Iterator[None]:
 @torch.no_grad()
 def polyak(target: nn.Module, online: nn.Module, tau: float) -> None:
     """θ⁻ ← τ θ + (1 − τ) θ⁻ over all parameters in one foreach call (a copy when τ = 1)."""
-    tp, op = list(target.parameters()), list(online.parameters())
+    polyak_tensors(list(target.parameters()), list(online.parameters()), tau)
+
+
+def polyak_tensors(targets: list[Tensor], onlines: list[Tensor], tau: float) -> None:
+    """:func:`polyak` on lists of tensors (a hot loop lists its parameters once)."""
     if tau >= 1.0:
-        torch._foreach_copy_(tp, op)
+        torch._foreach_copy_(targets, onlines)
     else:
-        torch._foreach_lerp_(tp, op, tau)
+        torch._foreach_lerp_(targets, onlines, tau)

@@ -93,8 +93,7 @@ def _layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """``[(Wᵀ (in, out), b (out,), activation code), …]``, :mod:`~policylab.nn.fastmlp`'s NumPy
     layers as views sharing the parameters' memory (in-place optimizer updates show through),
     in the parameters' own dtype (float32 or float64)."""
-    return [(lin.weight.detach().numpy().T, lin.bias.detach().numpy(),
-             fastmlp.activation_code(act)) for lin, act in fastmlp._layers(net) or []]
+    return fastmlp.numpy_layers(net)
 
 
 def forward(policy: Any, obs: Tensor) -> tuple[np.ndarray, list[np.ndarray]]:
