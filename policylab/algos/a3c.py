@@ -259,21 +259,18 @@ def _process_worker(rank: int, seed: int, cfg: Config, env: Any, spaces: tuple[A
 
     ``counts[rank]`` is this worker's env steps (only it writes that slot: a worker killed
     mid-update holds no lock the others wait on); ``reports`` its own pipe to the learner."""
-    def steps() -> int:
-        return start_steps + sum(counts)
-
     try:
         actor = ActorLearner(cfg, env, seed, *spaces, norm_state)
         local = list(actor.policy.parameters())
         params = list(shared.parameters())
         rep = _Report()
-        while steps() < cfg.total_timesteps and not stop.is_set():
+        while _steps(start_steps, counts) < cfg.total_timesteps and not stop.is_set():
             with torch.no_grad():
                 for q, p in zip(local, params):
                     q.copy_(p)  # θ' ← θ
             stats = actor.step()
             if cfg.anneal_lr:
-                frac = max(0.0, 1.0 - steps() / cfg.total_timesteps)
+                frac = max(0.0, 1.0 - _steps(start_steps, counts) / cfg.total_timesteps)
                 for g in opt.param_groups:
                     g["lr"] = g.get("base_lr", cfg.learning_rate) * frac
             for p, q in zip(params, local):
@@ -336,6 +333,23 @@ def _log_report(run: Run, msg: tuple, norms: dict[int, Any] | None = None) -> No
     run.log(worker=rank, **stats)
 
 
+def _steps(start_steps: int, counts: Any) -> int:
+    """Env steps of the run: those before the workers started and each worker's own count."""
+    return start_steps + sum(counts)
+
+
+def _drain(conn: Any) -> list[tuple]:
+    """What a worker's pipe still holds (a dead worker's last reports), then closed."""
+    out = []
+    try:
+        while conn.poll():
+            out.append(conn.recv())
+    except (EOFError, OSError):
+        pass
+    conn.close()
+    return out
+
+
 def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
     ctx = torch.multiprocessing.get_context(cfg.start_method)
     policy.share_memory()
@@ -364,7 +378,17 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
         return p
 
     def counter() -> int:
-        return start_steps + sum(counts)
+        return _steps(start_steps, counts)
+
+    def handle(msg: tuple) -> None:
+        if msg[0] == "report":
+            _log_report(run, msg, norms)
+            if run.done:
+                stop.set()
+        elif msg[0] == "done":
+            finished.add(msg[1])
+        else:
+            _raise_worker_error(*msg[1:])
 
     def messages(timeout: float) -> list[tuple]:
         out = []
@@ -380,16 +404,14 @@ def _train_processes(cfg: Config, run: Run, policy: ActorCritic) -> None:
     try:
         while len(finished) < len(procs):
             for msg in messages(0.5):
-                if msg[0] == "report":
-                    _log_report(run, msg, norms)
-                    if run.done:
-                        stop.set()
-                elif msg[0] == "done":
-                    finished.add(msg[1])
-                else:
-                    _raise_worker_error(*msg[1:])
+                handle(msg)
             for rank, p in enumerate(procs):  # a worker that died: start a new one
                 if rank in finished or p.is_alive():
+                    continue
+                if rank in pipes:  # what it sent just before it ended, then the pipe closed
+                    for msg in _drain(pipes.pop(rank)):
+                        handle(msg)
+                if rank in finished:
                     continue
                 if counter() >= cfg.total_timesteps or stop.is_set():
                     finished.add(rank)
