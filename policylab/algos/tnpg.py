@@ -35,8 +35,8 @@ from policylab.algos.trpo import update as trpo_update
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer
 from policylab.errors import ConfigError
+from policylab.fast.npg import FVP_MODES, PASSES, NumpyPasses, choose_fvp, choose_passes
 from policylab.nn import ActorCritic
-from policylab.nn.fisher import FVP_MODES, choose_fvp
 from policylab.nn.mlp import ACTIVATIONS
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config
 from policylab.optim.trust_region import (
@@ -53,8 +53,9 @@ if TYPE_CHECKING:
 
 @dataclass
 class Config(BaseConfig):
-    # the closed-form Fisher-vector product is autograd's, computed another way
-    speed_options: ClassVar[frozenset[str]] = frozenset({"fvp"})
+    # the closed-form Fisher-vector product and the NumPy passes compute autograd's numbers
+    # another way
+    speed_options: ClassVar[frozenset[str]] = frozenset({"fvp", "passes"})
     total_timesteps: int = 100_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -83,6 +84,12 @@ class Config(BaseConfig):
     """Fraction of the batch, drawn anew each iteration without replacement, on which F is
     estimated (TRPO's option; rllab's first public commit used 0.1); the gradient and the step
     stay full-batch. A recurrent policy's sequences always use the whole batch."""
+    passes: str = "torch"
+    """Where the step's full-batch passes run: 'torch' (the definition below) or 'numpy' (the
+    surrogate, its gradient, the closed-form Fisher-vector products and the KL through NumPy's
+    OpenBLAS, policylab.fast.npg: equal to the torch passes to float rounding, not bit for bit;
+    a feed-forward MLP policy only, any other keeps torch). Not part of a benchmark run's
+    identity."""
     baseline: str = "value"
     """V in the GAE advantages: 'value' (the critic below) or 'linear' (rllab's time-feature
     baseline, ridge-fitted on the returns of each batch)."""
@@ -117,6 +124,11 @@ class Config(BaseConfig):
                  "vf_iters", "num_minibatches", "linear_reg")
         one_of(self, "baseline", ("value", "linear"))
         one_of(self, "fvp", FVP_MODES)
+        one_of(self, "passes", PASSES)
+        if self.passes == "numpy" and self.fvp == "autograd":
+            raise ConfigError("tnpg option passes='numpy' computes the Fisher-vector products "
+                              "in closed form; use fvp='auto' with it, or passes='torch' to "
+                              "keep fvp='autograd'.")
         non_negative(self, "cg_damping")
         in_range(self, "fvp_subsample", 0.0, 1.0, lo_open=True)
         in_range(self, "gamma", 0.0, 1.0)
@@ -141,6 +153,9 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
     :class:`~policylab.data.sequence.SequenceBatch` whose valid steps are the B rows),
     act ``(B, *act_shape)``, adv ``(B,)``.
     """
+    fast = choose_passes(cfg, policy, obs, act, adv)  # None: the torch passes below
+    if fast is not None:
+        return numpy_policy_step(cfg, policy, fast, obs)
     params = policy.actor_parameters()
     dist0 = policy.dist(obs)  # one pass at θ_old: π_old (frozen) and L(θ_old) with its graph
     old = frozen(dist0)  # π_old (a copy: the step overwrites θ in place)
@@ -166,6 +181,26 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
             "entropy": float(new.entropy().mean()),
             "step_size": alpha,
         }
+
+
+def numpy_policy_step(cfg: Config, policy: ActorCritic, fast: NumpyPasses,
+                      obs: Tensor) -> dict[str, float]:
+    """:func:`policy_step` on NumPy passes (``passes='numpy'``): the same draw of F's rows, the
+    same direction, step length and metrics, to float rounding."""
+    params = policy.actor_parameters()
+    theta_old = flat_params(params)
+    fast.set_fisher_rows(fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0)))
+    ng = fast.natural_gradient(cfg.cg_damping, cfg.cg_iters)
+    alpha = natural_step_size(ng.g, ng.step_dir, cfg.max_kl)  # sqrt(2δ / gᵀF⁻¹g)
+    set_flat_params(params, theta_old + alpha * ng.step_dir)
+    new = fast.evaluate()
+    return {
+        "surrogate_improvement": new.surrogate - fast.surrogate_old,
+        "expected_improvement": alpha * ng.gFg,
+        "kl": new.kl,
+        "entropy": new.entropy,
+        "step_size": alpha,
+    }
 
 
 def update(cfg: Config, policy: ActorCritic, vf_opt: torch.optim.Optimizer | None,

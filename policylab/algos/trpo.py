@@ -35,8 +35,8 @@ from policylab.data import RolloutBuffer, explained_variance, normalize
 from policylab.data.baselines import RolloutLinearBaseline, collect_gae
 from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequences_gae
 from policylab.errors import ConfigError
+from policylab.fast.npg import FVP_MODES, PASSES, NumpyPasses, choose_fvp, choose_passes
 from policylab.nn import ActorCritic, Distribution
-from policylab.nn.fisher import FVP_MODES, choose_fvp
 from policylab.nn.fit import fit_critic, fit_recurrent_critic, value_loss
 from policylab.nn.mlp import ACTIVATIONS
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
@@ -54,8 +54,9 @@ if TYPE_CHECKING:
 
 @dataclass
 class Config(BaseConfig):
-    # the closed-form Fisher-vector product is autograd's, computed another way
-    speed_options: ClassVar[frozenset[str]] = frozenset({"fvp"})
+    # the closed-form Fisher-vector product and the NumPy passes compute autograd's numbers
+    # another way
+    speed_options: ClassVar[frozenset[str]] = frozenset({"fvp", "passes"})
     total_timesteps: int = 100_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -85,6 +86,12 @@ class Config(BaseConfig):
     estimated (every Fisher-vector product of CG and sᵀFs); the gradient, the surrogate and the
     line search stay full-batch. rllab's first public commit used 0.1 (the paper's code); 1.0
     from Sept. 2016. A recurrent policy's sequences always use the whole batch."""
+    passes: str = "torch"
+    """Where the step's full-batch passes run: 'torch' (the definition below) or 'numpy' (the
+    surrogate, its gradient, the closed-form Fisher-vector products and every line-search
+    candidate's surrogate and KL through NumPy's OpenBLAS, policylab.fast.npg: equal to the
+    torch passes to float rounding, not bit for bit; a feed-forward MLP policy only, any other
+    keeps torch). Not part of a benchmark run's identity."""
     backtrack_ratio: float = 0.8
     """Shrink factor of the line search: candidates θ_old + ratioᵏ·β s."""
     max_backtracks: int = 15
@@ -125,6 +132,11 @@ class Config(BaseConfig):
                  "vf_learning_rate", "vf_iters", "num_minibatches", "linear_reg")
         one_of(self, "baseline", ("value", "linear"))
         one_of(self, "fvp", FVP_MODES)
+        one_of(self, "passes", PASSES)
+        if self.passes == "numpy" and self.fvp == "autograd":
+            raise ConfigError("trpo option passes='numpy' computes the Fisher-vector products "
+                              "in closed form; use fvp='auto' with it, or passes='torch' to "
+                              "keep fvp='autograd'.")
         non_negative(self, "cg_damping", "accept_ratio")
         in_range(self, "fvp_subsample", 0.0, 1.0, lo_open=True)
         in_range(self, "gamma", 0.0, 1.0)
@@ -196,6 +208,9 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
     ``policy.dist`` then recomputes the sequences, so F goes through the recurrence),
     act ``(B, *act_shape)``, adv ``(B,)``.
     """
+    fast = None if objective is not None else choose_passes(cfg, policy, obs, act, adv)
+    if fast is not None:  # None: the torch passes below
+        return numpy_policy_step(cfg, policy, fast, obs)
     params = policy.actor_parameters()
     theta_old = flat_params(params)
     if objective is None:
@@ -258,6 +273,42 @@ def policy_step(cfg: Config, policy: ActorCritic, obs: Tensor, act: Tensor,
             "backtracks": float(n_backtracks),
             "accepted": float(accepted),
         }
+
+
+def numpy_policy_step(cfg: Config, policy: ActorCritic, fast: NumpyPasses,
+                      obs: Tensor) -> dict[str, float]:
+    """:func:`policy_step` on NumPy passes (``passes='numpy'``): the same draw of F's rows, the
+    same direction, line search and metrics, to float rounding."""
+    params = policy.actor_parameters()
+    theta_old = flat_params(params)
+    fast.set_fisher_rows(fisher_rows(obs, getattr(cfg, "fvp_subsample", 1.0)))
+    ng = fast.natural_gradient(cfg.cg_damping, cfg.cg_iters)
+    beta = float(np.sqrt(2.0 * cfg.max_kl / ng.sFs)) if ng.sFs > 0 else 0.0
+    fullstep = beta * ng.step_dir  # (P,)
+    last = {}
+
+    def neg_surrogate(theta: Tensor) -> float:  # one pass gives L and KL̄ of a candidate
+        set_flat_params(params, theta)
+        last["eval"] = fast.evaluate()
+        return -last["eval"].surrogate
+
+    theta_new, accepted, n_backtracks = backtracking_line_search(
+        neg_surrogate, theta_old, fullstep,
+        expected_improve=float(ng.g.dot(fullstep)) if cfg.accept_ratio > 0 else None,
+        max_backtracks=cfg.max_backtracks, ratio=cfg.backtrack_ratio,
+        accept=lambda theta: last["eval"].kl <= cfg.max_kl, accept_ratio=cfg.accept_ratio,
+        f0=-fast.surrogate_old)
+    set_flat_params(params, theta_new)  # θ_old again when nothing was accepted
+    new = last["eval"] if accepted else fast.evaluate()
+    return {
+        "surrogate_improvement": (new.surrogate - fast.surrogate_old) if accepted else 0.0,
+        "expected_improvement": float(ng.g.dot(theta_new - theta_old)),
+        "kl": new.kl,
+        "entropy": new.entropy,
+        "step_size": beta,
+        "backtracks": float(n_backtracks),
+        "accepted": float(accepted),
+    }
 
 
 def update(cfg: Config, policy: ActorCritic, vf_opt: torch.optim.Optimizer | None,
