@@ -202,3 +202,27 @@ def test_where_the_numpy_passes_apply() -> None:
     with pytest.raises(ConfigError, match="passes"):
         build_config(tnpg.Config, {"passes": "jax"})
     assert "passes" in trpo.Config.speed_options and "passes" in tnpg.Config.speed_options
+
+
+def test_protocols_choose_the_passes_as_recorded() -> None:
+    paper, quick = load_protocol("paper"), load_protocol("quick")
+    assert paper.run_config(TASK, "basic", "tnpg")["options"]["passes"] == "numpy"
+    # TRPO's paper column started on the torch passes; the quick store ran them too
+    assert paper.run_config(TASK, "basic", "trpo")["options"].get("passes", "torch") == "torch"
+    assert quick.run_config(TASK, "basic", "tnpg")["options"]["passes"] == "torch"
+
+
+def test_a_recurrent_paper_policy_keeps_the_torch_passes() -> None:
+    """The partially observable rows' GRU policy: passes='numpy' runs the torch passes, bit for
+    bit."""
+    task = "rllab/CartPoleBalancing-LS-v0"
+    cfg = load_protocol("paper").run_config(task, "partially-observable", "tnpg", iterations=2,
+                                            batch_size=200)
+    env = _make_env(cfg["env"], cfg["horizon"], cfg["env_time_limit"])
+    assert cfg["options"]["passes"] == "numpy" and cfg["options"]["policy"] != "mlp"
+    states = []
+    for passes in ("numpy", "torch"):
+        agent = pl.train("tnpg", env, seed=0, config={**cfg["options"], "passes": passes},
+                         num_threads=1)
+        states.append(agent.policy.state_dict())
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])

@@ -125,6 +125,9 @@ algorithms:
       fvp_subsample:
         value: 0.1
         source: "rllab 450f0f7 (first public commit, two days after the paper) optimizers/conjugate_gradient_optimizer.py subsample_factor=0.1: the Fisher-vector products on 10% of the batch; 1.0 only from 8725118 (2016-09-29)"
+      passes:
+        value: numpy
+        source: "ours, a speed path (outside the config hash): the step's full-batch passes (gradient, Fisher-vector products, the post-step surrogate and KL) through NumPy's pinned OpenBLAS instead of torch under MKL's reproducible branch (policylab/fast/npg.py): 1.57x the env steps/s on Cart-Pole Balancing and 1.34x on Mountain Car (benchmarks/npg_passes.py, one core, same process); each pass equal to autograd to float rounding (tests/unit/test_npg_numpy.py), the run's numbers not (the paper's damping 1e-5 makes float32 CG rounding-dominated on any path: the same statistics); chosen before any paper TNPG run, so every run of the column takes it (TRPO's column keeps the torch passes its runs started on)"
   rwr:
     kind: batch
     options:

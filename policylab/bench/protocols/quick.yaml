@@ -43,6 +43,7 @@ algorithms:
     options:
       bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       fvp_subsample: {value: 1.0, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+      passes: {value: torch, source: "ours: the committed quick store's TNPG runs ran the torch passes; the paper protocol's NumPy passes would reproduce them only in statistics (float32 CG at damping 1e-5 is rounding-dominated)"}
   ddpg:
     kind: ddpg
     iterations:
