@@ -483,11 +483,20 @@ class RayBackend:
     The head is probed (a TCP connect to its GCS) every :attr:`PROBE_S` seconds: after
     :attr:`PROBE_MISSES` failures in a row the sweep stops with :class:`ClusterLost`, rather than
     wait for Ray to end the driver process after a minute without its head.
+
+    A local Ray (no ``address``) starts its workers with the raylet and has them import
+    :attr:`PRELOAD` before their first task, while the driver is still connecting; a joined
+    cluster is used as its owner configured it. ``timings`` holds the seconds of the start and
+    of the shutdown (``benchmarks/ray_vs_local.py``).
     """
 
     name = "ray"
     PROBE_S = 2.0
     PROBE_MISSES = 5
+    # what every run's first attempt imports on a fresh Ray worker (~2.5 CPU-s: torch, the
+    # torch._dynamo that torch.optim's first optimizer imports, the runner) where a forked
+    # local worker has torch already
+    PRELOAD = ("torch", "torch._dynamo", "policylab.bench.runner")
 
     def __init__(self, workers: int | None, address: str | None = None,
                  max_retries: int = 3, object_store_memory: int = 256 * 1024 ** 2) -> None:
@@ -498,6 +507,8 @@ class RayBackend:
         self._ray = ray
         self._started = False
         self._lost = False
+        self.timings: dict[str, float] = {}
+        t0 = time.perf_counter()
         if not ray.is_initialized():
             if address:
                 try:
@@ -509,10 +520,16 @@ class RayBackend:
                         "start it first (`ray start --head` on the head node, see "
                         "docs/cluster.md) or drop --ray-address to start a local Ray.") from None
             else:
-                ray.init(num_cpus=int(workers or os.cpu_count() or 1),
+                # prestarted workers preload the runs' imports while ray.init still waits for
+                # the raylet and connects (Ray would otherwise start them once the driver has
+                # connected, and each would import torch at its first run)
+                ray.init(num_cpus=int(workers or os.cpu_count() or 1), num_gpus=0,
                          object_store_memory=int(object_store_memory), include_dashboard=False,
-                         log_to_driver=False)
+                         log_to_driver=False,
+                         _system_config={"enable_worker_prestart": True,
+                                         "preload_python_modules": list(self.PRELOAD)})
             self._started = True
+            self.timings["start"] = time.perf_counter() - t0
         self._gcs = _host_port(ray.get_runtime_context().gcs_address)
         self._probed, self._misses = time.monotonic(), 0
         self._workers = workers
@@ -586,7 +603,24 @@ class RayBackend:
                 pass
         self._refs = {}
         if self._started:
+            t0 = time.perf_counter()
+            _stop_autoscaler_monitor(self._ray)
             self._ray.shutdown()
+            self.timings["shutdown"] = time.perf_counter() - t0
+
+
+def _stop_autoscaler_monitor(ray: Any) -> None:
+    """SIGKILL the autoscaler monitor of the local Ray this driver started, before
+    ``ray.shutdown``: a one-node Ray has nothing for it to scale, and ``ray.shutdown`` stops it
+    after the GCS, so its SIGTERM handler blocks writing to the gone GCS until a 1 s timeout
+    (1.0 of Ray's 1.3 s shutdown here). Ray's private API, hence every failure ignored: the
+    shutdown then only takes that second longer."""
+    try:
+        node = ray._private.worker._global_node
+        if node is not None and node.is_head():
+            node.kill_monitor(check_alive=False)
+    except Exception:  # noqa: BLE001 - a speed-up, never a failure
+        pass
 
 
 def _host_port(address: str | None) -> tuple[str, int] | None:
