@@ -41,6 +41,7 @@ from policylab.nn.qnets import (
     adam_step,
     flush_denormal,
     polyak,
+    rllab_init_,
 )
 from policylab.registry import register
 
@@ -72,7 +73,7 @@ class Config(BaseConfig):
     batch_size: int = 128
     """Minibatch size of each gradient step."""
     learning_starts: int = 1_000
-    """Env steps of uniformly random actions before learning starts."""
+    """Env steps before learning starts (acting as ``warmup`` says)."""
     train_frequency: int = 1
     """Vector steps between rounds of gradient steps."""
     gradient_steps: int = 1
@@ -93,6 +94,13 @@ class Config(BaseConfig):
     """Horizon n of the bootstrapped return."""
     log_interval: int = 1_000
     """Env steps per logged iteration (checkpoints land on these boundaries)."""
+    init: str = "torch"
+    """Initial weights of actor and critic: 'torch' (nn.Linear's default, U(±1/√fan_in)) or
+    'rllab' (rllab 450f0f7's DDPG networks, after Lillicrap et al. 2015: He-uniform hidden
+    weights U(±√(3/fan_in)), zero hidden biases, output weights and biases U(±3·10⁻³))."""
+    warmup: str = "uniform"
+    """Actions while the replay fills (the first ``learning_starts`` steps): 'uniform' random
+    actions, or 'policy': μ(s) plus the exploration noise, as rllab's DDPG fills its pool."""
     update: str = "auto"
     """How a gradient step is computed: 'auto' (policylab.fast.ddpg's written-out backward in
     torch where the networks allow it, else autograd; bit for bit the autograd update),
@@ -110,6 +118,8 @@ class Config(BaseConfig):
         in_range(self, "tau", 0.0, 1.0, lo_open=True)
         one_of(self, "noise_type", ("gaussian", "ou"))
         one_of(self, "update", ("auto", "autograd", "numpy"))
+        one_of(self, "init", ("torch", "rllab"))
+        one_of(self, "warmup", ("uniform", "policy"))
         for name in ("actor_learning_rate", "critic_learning_rate"):
             if getattr(self, name) is not None:
                 positive(self, name)
@@ -177,6 +187,9 @@ def _train(cfg: Config, run: Run) -> DeterministicActor:
     actor_target = build_policy(cfg, run.observation_space, run.action_space)
     critic = EnsembleQ(o_dim, a_dim, cfg.hidden, 1, cfg.activation)
     critic_target = EnsembleQ(o_dim, a_dim, cfg.hidden, 1, cfg.activation)
+    if cfg.init == "rllab":
+        rllab_init_([m for m in actor.net if isinstance(m, torch.nn.Linear)])
+        rllab_init_(list(critic.layers))
     actor_target.load_state_dict(actor.state_dict())
     critic_target.load_state_dict(critic.state_dict())
     actor_target.requires_grad_(False)
@@ -206,7 +219,7 @@ def _train(cfg: Config, run: Run) -> DeterministicActor:
     while not run.done:
         total, n = torch.zeros(len(STATS)), 0
         for _ in range(steps_per_iter):
-            if run.timesteps < cfg.learning_starts:
+            if run.timesteps < cfg.learning_starts and cfg.warmup == "uniform":
                 act = rng.uniform(-1.0, 1.0, size=(N, a_dim)).astype(np.float32)
             else:
                 mu = actor.act(torch.as_tensor(obs, dtype=torch.float32)).numpy()

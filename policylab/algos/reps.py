@@ -38,16 +38,22 @@ import torch
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, collect, discounted_returns
 from policylab.data.baselines import EpisodeClock, time_features
+from policylab.fast.lbfgs_passes import (
+    FIT_PASSES,
+    GRAD_MODES,
+    choose_fit,
+    fit_policy_blocked,
+    numpy_dist,
+)
 from policylab.nn import ActorCritic
 from policylab.nn.fit import fit_policy
-from policylab.nn.score import GRAD_MODES, choose, numpy_dist
 from policylab.registry import register
 from policylab.run import Run
 
 
 @dataclass
 class Config(BaseConfig):
-    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient"})
+    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient", "fit_passes"})
     total_timesteps: int = 200_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -84,10 +90,16 @@ class Config(BaseConfig):
     """The policy fit's gradient: 'closed_form' (policylab.nn.score), 'autograd', or 'auto' (the
     closed form where the policy is a plain MLP). The same gradient up to float rounding; not
     part of a benchmark run's identity."""
+    fit_passes: str = "whole"
+    """The L-BFGS fit's closed-form passes: 'whole' (each evaluation one pass over the batch) or
+    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.4× faster at the paper's
+    batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
+    closed-form gradient runs; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
         one_of(self, "gradient", GRAD_MODES)
+        one_of(self, "fit_passes", FIT_PASSES)
         positive(self, "num_envs", "num_steps", "epsilon", "eta_init", "dual_iters",
                  "fit_iters", "learning_rate", "batch_size")
         non_negative(self, "dual_l2")
@@ -217,12 +229,12 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         dual.eta = sol.eta
         weights = torch.as_tensor(sol.weights * len(sol.weights), dtype=torch.float32)
         act = buf.act.reshape(T * N, *buf.act.shape[2:])
-        fast = choose(cfg.gradient, policy)
+        fast, blocked = choose_fit(cfg, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
             old = (numpy_dist(policy, flat_obs) if fast
                    else copy.deepcopy(policy.dist(flat_obs).detach()))
-        loss = fit_policy(cfg, policy, flat_obs, act, weights)
+        loss = (fit_policy_blocked if blocked else fit_policy)(cfg, policy, flat_obs, act, weights)
         with torch.no_grad():
             new = numpy_dist(policy, flat_obs) if fast else policy.dist(flat_obs)
             policy_kl = float(old.kl(new).mean())

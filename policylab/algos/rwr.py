@@ -37,17 +37,23 @@ from policylab.data.sequence import (
     SequenceBuffer,
     collect_sequences,
 )
+from policylab.fast.lbfgs_passes import (
+    FIT_PASSES,
+    GRAD_MODES,
+    choose_fit,
+    fit_policy_blocked,
+    numpy_dist,
+)
 from policylab.nn import ActorCritic
 from policylab.nn.fit import fit_critic, fit_policy, fit_recurrent_critic
 from policylab.nn.recurrent import build_recurrent, check_recurrent_config, is_recurrent
-from policylab.nn.score import GRAD_MODES, choose, numpy_dist
 from policylab.registry import register
 from policylab.run import Run
 
 
 @dataclass
 class Config(BaseConfig):
-    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient"})
+    speed_options: ClassVar[frozenset[str]] = frozenset({"gradient", "fit_passes"})
     total_timesteps: int = 200_000
     """Environment steps to train for, summed over all environment copies."""
     num_envs: int = 8
@@ -101,10 +107,16 @@ class Config(BaseConfig):
     """The fit's gradient: 'closed_form' (policylab.nn.score: the MLP's backward written out,
     in NumPy), 'autograd', or 'auto' (the closed form where the policy is a plain MLP). The
     same gradient up to float rounding; not part of a benchmark run's identity."""
+    fit_passes: str = "whole"
+    """The L-BFGS fit's closed-form passes: 'whole' (each evaluation one pass over the batch) or
+    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.4× faster at the paper's
+    batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
+    closed-form gradient runs; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
         super().validate()
         one_of(self, "gradient", GRAD_MODES)
+        one_of(self, "fit_passes", FIT_PASSES)
         positive(self, "num_envs", "num_steps", "beta", "fit_iters", "learning_rate",
                  "batch_size", "linear_reg", "vf_learning_rate", "vf_iters", "vf_batch_size")
         in_range(self, "gamma", 0.0, 1.0)
@@ -192,11 +204,11 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             buf.adv.copy_(weights.reshape(T, N))  # the weights travel with their sequences
             buf.v_target.copy_(G)
             x = buf.sequences()
-        fast = carried is None and choose(cfg.gradient, policy)
+        fast, blocked = choose_fit(cfg, policy, sequences=carried is not None)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
             old = numpy_dist(policy, x) if fast else copy.deepcopy(policy.dist(x).detach())
-        loss = fit_policy(cfg, policy, x, act, weights)
+        loss = (fit_policy_blocked if blocked else fit_policy)(cfg, policy, x, act, weights)
         with torch.no_grad():
             new = numpy_dist(policy, x) if fast else policy.dist(x)
             kl = float(old.kl(new).mean())

@@ -29,7 +29,8 @@ from policylab.nn.mlp import make_activation
 from policylab.optim.fused import adam_state_lists
 
 __all__ = ["DeterministicActor", "EnsembleLinear", "EnsembleQ", "QNetwork", "TanhGaussianActor",
-           "adam", "adam_step", "dense", "flush_denormal", "polyak", "polyak_tensors"]
+           "adam", "adam_step", "dense", "flush_denormal", "polyak", "polyak_tensors",
+           "rllab_init_"]
 
 
 def dense(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "relu"
@@ -122,6 +123,29 @@ class EnsembleLinear(nn.Module):
         w, b = (self.weight.detach(), self.bias.detach()) if frozen else (self.weight, self.bias)
         # y_k = b_k + x_k W_k, all members in one call
         return torch.baddbmm(b, x, w)
+
+
+RLLAB_OUT_BOUND = 3e-3
+"""Half-width of the uniform init of an output layer's weights and biases in rllab's DDPG
+networks (Lillicrap et al. 2015, §7: "so the initial outputs are near zero")."""
+
+
+@torch.no_grad()
+def rllab_init_(layers: Sequence[nn.Module]) -> None:
+    """rllab 450f0f7's DDPG initialisation, in place, for a network's linear layers in order
+    (``nn.Linear`` or :class:`EnsembleLinear`): hidden weights Lasagne's ``HeUniform()`` —
+    U(±√(3 / fan_in)), gain 1 — and zero hidden biases (rllab ``DeterministicMLPPolicy`` /
+    ``ContinuousMLPQFunction``), the last layer's weights and biases U(±3·10⁻³)."""
+    for i, layer in enumerate(layers):
+        w, b = layer.weight, layer.bias
+        fan_in = w.shape[1]  # weights are (out, in) in nn.Linear, (K, in, out) in EnsembleLinear
+        if i < len(layers) - 1:
+            bound = math.sqrt(3.0 / fan_in)
+            w.uniform_(-bound, bound)
+            b.zero_()
+        else:
+            w.uniform_(-RLLAB_OUT_BOUND, RLLAB_OUT_BOUND)
+            b.uniform_(-RLLAB_OUT_BOUND, RLLAB_OUT_BOUND)
 
 
 class EnsembleQ(nn.Module):

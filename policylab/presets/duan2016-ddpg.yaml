@@ -1,7 +1,8 @@
 # DDPG as Duan et al. 2016 ran it (rllab algos/ddpg.py, after Lillicrap et al. 2015).
-# Differences that remain: rllab fills its first 10,000 replay transitions with the noisy policy,
-# policylab with uniformly random actions (learning_starts); rllab feeds the action to the
-# critic's second layer, policylab's critic takes (s, a) at its input.
+# Differences that remain: rllab fills its first 10,000 replay transitions with the noisy policy
+# and initialises its networks as Lasagne does (options warmup: policy and init: rllab, which
+# the paper protocol sets; this preset keeps policylab's defaults so stores made with it resume);
+# rllab feeds the action to the critic's second layer, policylab's critic takes (s, a) at its input.
 description: >-
   Duan et al. 2016's DDPG: actor and critic MLPs 400-300 ReLU, rewards scaled by 0.1,
   minibatch 32, target rate 0.001, Adam 1e-4 (actor) and 1e-3 (critic), Ornstein-Uhlenbeck

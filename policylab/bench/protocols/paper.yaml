@@ -132,11 +132,18 @@ algorithms:
     kind: batch
     options:
       bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
+      fit_passes:
+        value: blocked
+        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.4x faster a loss-and-gradient pass at 50,000 rows (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper RWR run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
   reps:
     kind: batch
     # policylab's REPS has no recurrent policy: on the partially observable tasks it keeps the
     # feed-forward batch policy (the paper's REPS column there used rllab's recurrent one)
     presets: {partially-observable: duan2016-batch}
+    options:
+      fit_passes:
+        value: blocked
+        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.4x faster a loss-and-gradient pass at 50,000 rows (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper REPS run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
   trpo:
     kind: batch
     options:
@@ -162,6 +169,9 @@ algorithms:
       fitness:
         value: discounted
         source: "rllab 450f0f7 (first public commit) algos/cma_es.py: fitness -(discounted return from t = 0) of one path per candidate (discount 0.99)"
+      sigma_adaptation:
+        value: csa
+        source: "rllab 450f0f7 algos/cma_es_lib.py, its bundled cma 1.1.06: 'AdaptSigma' defaults to CMAAdaptSigmaCSA at every dimension; cma >= 2 switches to two-point adaptation (TPA) from 300 parameters (6,852 here), whose mean-shift pair allows one ask per tell, so the batch criterion's several asks stopped the run at its second iteration (RuntimeError 'Mean shift samples are expected but missing')"
   ddpg:
     kind: ddpg
     iterations:
@@ -174,6 +184,12 @@ algorithms:
       actor_learning_rate:
         value: 1.0e-3
         source: "rllab 450f0f7 algos/ddpg.py policy_learning_rate=1e-3 (1e-4 only from rll/rllab#181, 2017-11; the duan2016-ddpg preset keeps the later 1e-4 for users)"
+      init:
+        value: rllab
+        source: "rllab 450f0f7 policies/deterministic_mlp_policy.py and q_functions/continuous_mlp_q_function.py: hidden_W_init=HeUniform() (Lasagne, gain 1: U(+-sqrt(3/fan_in))), hidden_b_init=Constant(0), output_W_init=output_b_init=Uniform(-3e-3, 3e-3); policylab's default is nn.Linear's"
+      warmup:
+        value: policy
+        source: "rllab 450f0f7 algos/ddpg.py train(): every step acts with es.get_action (the OU-noised policy) and trains once pool.size >= min_pool_size; policylab's default fills the first learning_starts steps with uniform random actions"
       update:
         value: numpy
         source: "ours, a speed path (outside the config hash): the update's passes through NumPy's pinned OpenBLAS, 2.3x the env steps/s of the torch update under MKL's reproducible branch (benchmarks/ddpg_update.py), equal to the autograd update to float rounding (tests/unit/test_ddpg_fast.py) and clearing the same slow learning test; chosen before any paper DDPG run, so every run of the column takes it"

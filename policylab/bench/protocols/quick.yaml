@@ -33,6 +33,11 @@ algorithms:
     kind: batch
     options:
       bootstrap_truncated: {value: true, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+      fit_passes: {value: whole, source: "ours: the committed quick store's RWR runs ran the whole-batch passes; the paper protocol's row blocks would reproduce them only to float rounding"}
+  reps:
+    kind: batch
+    options:
+      fit_passes: {value: whole, source: "ours: the committed quick store's REPS runs ran the whole-batch passes; the paper protocol's row blocks would reproduce them only to float rounding"}
   trpo:
     kind: batch
     options:
@@ -58,6 +63,8 @@ algorithms:
         source: "ours: 1,000 random steps before learning (paper: rllab's min_pool_size 10,000 does not fit a 10,000-step budget)"
       actor_learning_rate: {value: 1.0e-4, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
       update: {value: auto, source: "ours: the committed quick store's DDPG runs ran the torch update (auto is it, bit for bit); the paper protocol's NumPy path would reproduce them only to float rounding"}
+      init: {value: torch, source: "ours: the committed quick store's DDPG runs started from nn.Linear's initialisation, before the paper protocol took rllab 450f0f7's; kept so it resumes"}
+      warmup: {value: uniform, source: "ours: the committed quick store's DDPG runs filled the replay with uniform random actions, before the paper protocol took rllab 450f0f7's noisy-policy fill; kept so it resumes"}
   cem:
     kind: blackbox
     iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
@@ -74,6 +81,7 @@ algorithms:
     iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
     options:
       fitness: {value: undiscounted, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
+      sigma_adaptation: {value: auto, source: "ours: the committed quick store ran cma's own choice (TPA from 300 parameters, CSA below) before the paper protocol took rllab's bundled cma's CSA; kept so it resumes"}
       hidden:
         value: [32]
         source: "ours: one hidden layer of 32 (about 200 parameters on Cart-Pole); full CMA-ES on the paper's 100-50-25 policy (about 6,700 parameters) costs minutes per covariance eigendecomposition (paper: 100-50-25)"
