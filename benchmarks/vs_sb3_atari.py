@@ -29,11 +29,14 @@ meant for), with ``--threads`` torch threads each. Three rates per training run:
 Before timing, one throwaway optimizer imports ``torch._dynamo`` (~2.4 s here), which every
 ``torch.optim`` optimizer loads when it is first built — inside policylab's ``train`` but before
 SB3's ``learn``. ``--nchw`` adds a policylab row with the Nature CNN's channels_last layout off
-(the layout before it was added), in the same process run. Needs the ``bench`` and ``atari``
+(the layout before it was added), ``--f32-rollout`` one with PPO's rollout stored as float32
+copies (the storage before uint8 / NHWC rollouts; it also prints both rollouts' bytes), each in
+the same process run. Needs the ``bench`` and ``atari``
 extras (envpool: ``pip install envpool``). The numbers depend on what else the machine runs: run
 it pinned and alone where you can, e.g.
 
     taskset -c 0 python benchmarks/vs_sb3_atari.py --threads 1 --skip envs --nchw
+    taskset -c 0 python benchmarks/vs_sb3_atari.py --threads 1 --skip envs dqn --f32-rollout
 """
 
 from __future__ import annotations
@@ -176,6 +179,34 @@ def nchw(fn, *args):
         NatureCNN.channels_last = True
 
 
+def f32_rollout(fn, *args):
+    """``fn(*args)`` with PPO's rollouts stored as float32 copies in NCHW order (the storage
+    before :func:`policylab.nn.cnn.rollout_storage`: the same training numbers,
+    tests/unit/test_rollout_images.py)."""
+    from policylab.algos import ppo
+
+    real = ppo.rollout_storage
+    ppo.rollout_storage = lambda policy, space: {}
+    try:
+        return fn(*args)
+    finally:
+        ppo.rollout_storage = real
+
+
+def rollout_bytes() -> tuple[int, int]:
+    """Bytes of PPO's rollout at the zoo Atari settings (8 envs × 128 steps of (4, 84, 84)
+    frames, Discrete actions): float32 copies, and the uint8 / NHWC storage it uses."""
+    import gymnasium as gym
+
+    from policylab.data import RolloutBuffer
+    from policylab.nn.cnn import CNNActorCritic, rollout_storage
+
+    space, act = gym.spaces.Box(0, 255, (4, 84, 84), np.uint8), gym.spaces.Discrete(6)
+    kw = rollout_storage(CNNActorCritic(space, act), space)
+    return (RolloutBuffer.for_spaces(128, 8, space, act).nbytes,
+            RolloutBuffer.for_spaces(128, 8, space, act, **kw).nbytes)
+
+
 def step_rate(make, n: int, steps: int) -> tuple[float, float]:
     """Env steps (vector steps × copies) per wall and per CPU second of random actions, after
     one reset (the CPU includes the AsyncVectorEnv workers', counted once ``close`` joins
@@ -222,6 +253,8 @@ def main() -> None:
     ap.add_argument("--dqn-steps", type=int, default=4_000, help="DQN env steps")
     ap.add_argument("--nchw", action="store_true",
                     help="also time policylab with the Nature CNN's channels_last layout off")
+    ap.add_argument("--f32-rollout", action="store_true",
+                    help="also time policylab's PPO with its rollout stored as float32 copies")
     ap.add_argument("--dqn-starts", type=int, default=1_000, help="DQN learning_starts")
     ap.add_argument("--env-steps", type=int, default=300, help="vector steps per env timing")
     ap.add_argument("--copies", type=int, nargs="+", default=[8, 32])
@@ -236,6 +269,12 @@ def main() -> None:
         if args.nchw:
             train_rows.append(("PPO (8 envs), policylab NCHW",
                                nchw(ppo_policylab, args.ppo_steps, args.seed), peer))
+        if args.f32_rollout:
+            f32, u8 = rollout_bytes()
+            print(f"PPO rollout (8 envs x 128 steps of (4, 84, 84)): float32 {f32 / 1e6:.1f} MB, "
+                  f"uint8 {u8 / 1e6:.1f} MB ({f32 / u8:.2f}x less)")
+            train_rows.append(("PPO (8 envs), float32 rollout",
+                               f32_rollout(ppo_policylab, args.ppo_steps, args.seed), peer))
         train_rows.append(("PPO (8 envs)", ppo_policylab(args.ppo_steps, args.seed), peer))
     if "dqn" not in args.skip:
         peer = dqn_sb3(args.dqn_steps, args.dqn_starts, args.seed)

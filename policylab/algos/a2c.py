@@ -32,7 +32,7 @@ from policylab.data.sequence import RecurrentState, SequenceBuffer, collect_sequ
 from policylab.envs import atari
 from policylab.errors import ConfigError
 from policylab.nn import ActorCritic
-from policylab.nn.cnn import CNNActorCritic, use_cnn
+from policylab.nn.cnn import CNNActorCritic, rollout_storage, use_cnn
 from policylab.nn.recurrent import (
     POLICY_KINDS,
     RECURRENT_KINDS,
@@ -195,8 +195,11 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     carried = RecurrentState(policy, cfg.num_envs) if is_recurrent(policy) else None
     run.track(policy=policy, optimizer=opt, **(lin.tracked() if lin is not None else {}),
               **({} if carried is None else {"recurrent_state": carried}))
+    # image rollouts as uint8 in the CNN's memory order (the same numbers as float32 copies)
     buf = (RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
-                                    run.action_space) if carried is None else
+                                    run.action_space,
+                                    **rollout_storage(policy, run.observation_space))
+           if carried is None else
            SequenceBuffer.for_policy(cfg.num_steps, cfg.num_envs, run.observation_space,
                                      run.action_space, policy))
     atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)

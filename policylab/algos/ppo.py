@@ -27,6 +27,7 @@ import torch
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data import RolloutBuffer, explained_variance
 from policylab.data.baselines import RolloutLinearBaseline, collect_gae
+from policylab.data.rollout import take_rows
 from policylab.data.sequence import (
     RecurrentState,
     SequenceBatch,
@@ -36,7 +37,7 @@ from policylab.data.sequence import (
 from policylab.envs import atari
 from policylab.fast.ppo import choose_step
 from policylab.nn import ActorCritic
-from policylab.nn.cnn import CNNActorCritic, use_cnn
+from policylab.nn.cnn import CNNActorCritic, rollout_storage, use_cnn
 from policylab.nn.qnets import adam_step
 from policylab.nn.recurrent import (
     POLICY_KINDS,
@@ -196,7 +197,8 @@ def ppo_loss(policy: ActorCritic, obs: torch.Tensor, act: torch.Tensor, logp_old
     loss = pg_loss + c_v·v_loss − c_ent·entropy; stats = [pg_loss, v_loss, entropy, approx_kl,
     clip_frac]. A pure function of its inputs, so it can be compiled as one graph.
     """
-    obs, act, logp_old, adv = obs[idx], act[idx], logp_old[idx], adv[idx]
+    obs = take_rows(obs, idx)  # = obs[idx], in the rollout's memory order
+    act, logp_old, adv = act[idx], logp_old[idx], adv[idx]
     dist = policy.dist(obs)
     logp = dist.log_prob(act)
     # without a critic (baseline='linear') v_loss is the baseline's error, a constant
@@ -352,7 +354,8 @@ def train(cfg: Config, run: Run) -> ActorCritic:
     buf = (SequenceBuffer.for_policy(cfg.num_steps, cfg.num_envs, run.observation_space,
                                      run.action_space, policy) if recurrent else
            RolloutBuffer.for_spaces(cfg.num_steps, cfg.num_envs, run.observation_space,
-                                    run.action_space))
+                                    run.action_space,
+                                    **rollout_storage(policy, run.observation_space)))
     obs = run.env.reset()
     while not run.done:
         frac = 1.0 - run.progress

@@ -33,7 +33,7 @@ class Batch(NamedTuple):
     """A flattened rollout: every field has ``T*N`` rows (views into the buffer)."""
 
     obs: Tensor
-    """s_t, ``(T*N, *obs_shape)`` float32."""
+    """s_t, ``(T*N, *obs_shape)`` in the buffer's ``obs_dtype`` (float32, or uint8 frames)."""
     act: Tensor
     """a_t, ``(T*N, *act_shape)``."""
     logp: Tensor
@@ -47,7 +47,19 @@ class Batch(NamedTuple):
 
     def select(self, idx: Tensor) -> Batch:
         """The rows ``idx`` (an index tensor from :func:`minibatches`) of every field."""
-        return Batch(*(x[idx] for x in self))
+        return Batch(*(take_rows(x, idx) for x in self))
+
+
+def take_rows(x: Tensor, idx: Tensor | slice) -> Tensor:
+    """``x[idx]`` along the first dimension, in ``x``'s memory order (an NHWC-stored rollout's
+    minibatch stays NHWC). Rows are copied whole (``index_select`` on the dense rows: ~10× faster
+    than advanced indexing on uint8 frames); the values are ``x[idx]``'s."""
+    if not isinstance(idx, Tensor):
+        return x[idx]
+    if x.dim() == 4 and not x.is_contiguous() and x.is_contiguous(
+            memory_format=torch.channels_last):
+        return x.permute(0, 2, 3, 1).index_select(0, idx).permute(0, 3, 1, 2)
+    return x.index_select(0, idx)
 
 
 def minibatches(
@@ -79,11 +91,20 @@ class RolloutBuffer:
 
     Tensors (all on ``device``; ``(T, N)`` ones are float32, flags 0./1.):
 
-    - ``obs`` ``(T, N, *obs_shape)`` — s_t, what the policy acted on;
-    - ``final_obs`` ``(T, N, *obs_shape)`` — the true s_{t+1} (before autoreset);
+    - ``obs`` ``(T, N, *obs_shape)`` of ``obs_dtype`` — s_t, what the policy acted on;
+    - ``final_obs`` ``(T, N, *obs_shape)`` of ``obs_dtype`` — the true s_{t+1} (before
+      autoreset);
     - ``act`` ``(T, N, *act_shape)`` of ``act_dtype``;
     - ``logp, rew, terminated, truncated, value, next_value, adv, v_target`` ``(T, N)``, where
       ``value[t] = V(s_t)`` and ``next_value[t] = V(final_obs_t)``.
+
+    Observations are float32 by default. Image observations keep their own dtype with
+    ``obs_dtype=torch.uint8`` (a quarter of the memory and of the bytes each minibatch moves;
+    the CNN converts them per batch, :func:`policylab.nn.cnn.scaled_input`, with the same
+    values as from a float32 copy), and with ``channels_last`` the ``(C, H, W)`` frames lie in
+    NHWC memory order, the order the Nature CNN trains in on CPU (same logical shape and values;
+    a minibatch is then read without a reordering copy). :func:`policylab.nn.cnn.rollout_storage`
+    gives both for a policy. :attr:`nbytes` is the storage's size.
     """
 
     def __init__(
@@ -94,6 +115,8 @@ class RolloutBuffer:
         act_shape: Sequence[int],
         act_dtype: torch.dtype = torch.float32,
         device: torch.device | str = "cpu",
+        obs_dtype: torch.dtype = torch.float32,
+        channels_last: bool = False,
     ) -> None:
         if num_steps < 1 or num_envs < 1:
             raise ConfigError(
@@ -105,9 +128,14 @@ class RolloutBuffer:
         self.obs_shape = tuple(int(s) for s in obs_shape)
         self.act_shape = tuple(int(s) for s in act_shape)
         self.device = torch.device(device)
+        if channels_last and len(self.obs_shape) != 3:
+            raise ConfigError(
+                f"channels_last storage needs (C, H, W) observations, got shape "
+                f"{self.obs_shape}; pass channels_last=False.")
+        self.obs_dtype = obs_dtype
         f32 = {"dtype": torch.float32, "device": self.device}
-        self.obs = torch.zeros((T, N, *self.obs_shape), **f32)  # (T, N, *obs_shape)
-        self.final_obs = torch.zeros((T, N, *self.obs_shape), **f32)  # (T, N, *obs_shape)
+        self.obs = self._obs_storage(channels_last)  # (T, N, *obs_shape)
+        self.final_obs = self._obs_storage(channels_last)  # (T, N, *obs_shape)
         self.act = torch.zeros((T, N, *self.act_shape), dtype=act_dtype, device=self.device)
         self.logp = torch.zeros((T, N), **f32)  # (T, N)
         self.rew = torch.zeros((T, N), **f32)  # (T, N)
@@ -118,6 +146,24 @@ class RolloutBuffer:
         self.adv = torch.zeros((T, N), **f32)  # (T, N)
         self.v_target = torch.zeros((T, N), **f32)  # (T, N)
 
+    def _obs_storage(self, channels_last: bool) -> Tensor:
+        T, N = self.num_steps, self.num_envs
+        kw = {"dtype": self.obs_dtype, "device": self.device}
+        if not channels_last:
+            return torch.zeros((T, N, *self.obs_shape), **kw)
+        c, h, w = self.obs_shape
+        # (T·N, H, W, C) rows seen as (T, N, C, H, W): each frame stack's bytes in NHWC order
+        return torch.zeros((T * N, h, w, c), **kw).permute(0, 3, 1, 2).reshape(T, N, c, h, w)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the buffer's tensors: ``2·T·N·prod(obs_shape)·b_obs`` for s_t and the
+        final observations, ``T·N·prod(act_shape)·b_act`` for actions, ``8·T·N·4`` for the
+        float32 ``(T, N)`` fields."""
+        tensors = (self.obs, self.final_obs, self.act, self.logp, self.rew, self.terminated,
+                   self.truncated, self.value, self.next_value, self.adv, self.v_target)
+        return sum(t.numel() * t.element_size() for t in tensors)
+
     @classmethod
     def for_spaces(
         cls,
@@ -126,9 +172,12 @@ class RolloutBuffer:
         obs_space: gym.Space,
         action_space: gym.Space,
         device: torch.device | str = "cpu",
+        obs_dtype: torch.dtype = torch.float32,
+        channels_last: bool = False,
     ) -> RolloutBuffer:
         """A buffer shaped for single-env spaces: Discrete actions are stored as long ``()``,
-        Box actions as float32 ``action_space.shape``.
+        Box actions as float32 ``action_space.shape``; observations as ``obs_dtype`` (in NHWC
+        order with ``channels_last``; see the class docstring).
 
         Raises:
             EnvError: for an action space that is neither Discrete nor Box.
@@ -141,7 +190,8 @@ class RolloutBuffer:
             raise EnvError(
                 f"unsupported action space {action_space}; rollouts support Discrete and Box."
             )
-        return cls(num_steps, num_envs, tuple(obs_space.shape), act_shape, act_dtype, device)
+        return cls(num_steps, num_envs, tuple(obs_space.shape), act_shape, act_dtype, device,
+                   obs_dtype, channels_last)
 
     def compute_gae(self, gamma: float, gae_lambda: float) -> None:
         """Fill ``adv`` and ``v_target`` with :func:`policylab.data.returns.gae`."""
@@ -188,7 +238,7 @@ def collect(
 ) -> np.ndarray:
     """Run ``act_fn`` in ``venv`` for ``buffer.num_steps`` steps, filling ``buffer``.
 
-    Each step: ``obs_t = torch.as_tensor(obs, float32)``; ``action, logp, value =
+    Each step: ``obs_t`` = ``obs`` in the buffer's ``obs_dtype``; ``action, logp, value =
     act_fn(obs_t)``; ``tr = venv.step(action.cpu().numpy())``; store ``obs_t, action, logp,
     value, tr.rew, tr.terminated, tr.truncated, tr.final_obs``; call ``on_transition(tr)``
     (e.g. the Run's episode statistics); continue from ``tr.obs``.  ``value`` may be None:
@@ -237,7 +287,7 @@ def collect(
                 obs = tr.obs
         else:
             for t in range(T):
-                obs_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
+                obs_t = torch.as_tensor(obs, dtype=buffer.obs_dtype, device=dev)
                 action, logp, value = act_fn(obs_t)
                 tr = venv.step(action.cpu().numpy())
                 buffer.obs[t] = obs_t
@@ -247,7 +297,7 @@ def collect(
                 buffer.rew[t] = torch.as_tensor(np.asarray(tr.rew, np.float32), device=dev)
                 buffer.terminated[t] = torch.as_tensor(tr.terminated.astype(np.float32), device=dev)
                 buffer.truncated[t] = torch.as_tensor(tr.truncated.astype(np.float32), device=dev)
-                buffer.final_obs[t] = torch.as_tensor(np.asarray(tr.final_obs, np.float32),
+                buffer.final_obs[t] = torch.as_tensor(tr.final_obs, dtype=buffer.obs_dtype,
                                                       device=dev)
                 if on_transition is not None:
                     on_transition(tr)

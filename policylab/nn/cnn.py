@@ -21,6 +21,7 @@ MinAtar ``examples/dqn.py``).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -32,7 +33,7 @@ from policylab.nn.heads import Distribution, make_head
 from policylab.nn.mlp import HIDDEN_GAIN, init_linear
 
 __all__ = ["CNNActorCritic", "CNNQNetwork", "MinAtarCNN", "NatureCNN", "image_torso",
-           "is_image_space", "use_cnn"]
+           "is_image_space", "rollout_storage", "scaled_input", "use_cnn"]
 
 CHANNELS_LAST_MIN_BATCH = 64
 """The smallest no-grad batch the Nature CNN runs in NHWC order (measured:
@@ -59,6 +60,37 @@ def use_cnn(policy: str, space: gym.Space) -> bool:
                 "policy='mlp' for flat observations.")
         return True
     return policy == "mlp" and is_image_space(space)
+
+
+def scaled_input(x: Tensor, scale: float, dtype: torch.dtype, nhwc: bool) -> Tensor:
+    """``x · scale`` in ``dtype``, laid out for the convolutions: the one conversion from stored
+    observations (uint8 frames from :class:`~policylab.data.frame_replay.FrameReplay` or a
+    :class:`~policylab.data.rollout.RolloutBuffer`, or float copies) to a network's input.
+
+    ``x`` ``(B, C, H, W)`` in NCHW or NHWC (channels_last) memory order; the result is NHWC
+    when ``nhwc`` (oneDNN's NHWC convolutions: same values in another memory order, training
+    passes ~20% faster on CPU, small no-grad batches a little slower —
+    benchmarks/cnn_layout.py), else NCHW. Values: ``float(x) · float(scale)``, rounded once,
+    whatever the input's dtype and layout: a uint8's float is exact, so bytes and their float32
+    copy give the same bits (tests/unit/test_cnn.py).
+    """
+    fmt = torch.channels_last if nhwc else torch.contiguous_format
+    if x.dtype != dtype:
+        # reordered while still bytes (a no-op for a rollout stored NHWC), then a fresh tensor
+        # scaled in place
+        return x.contiguous(memory_format=fmt).to(dtype).mul_(scale)
+    return (x * scale).contiguous(memory_format=fmt)
+
+
+def rollout_storage(policy: nn.Module, space: gym.Space) -> dict[str, Any]:
+    """How a :class:`~policylab.data.rollout.RolloutBuffer` stores ``space``'s observations
+    for ``policy`` (keyword arguments of ``RolloutBuffer.for_spaces``): for a CNN policy on an
+    image space, in their own dtype (uint8) and in the memory order its torso trains in;
+    float32 (``{}``: the defaults) otherwise. The training numbers are the same either way
+    (tests/unit/test_rollout_images.py)."""
+    if not (isinstance(policy, CNNActorCritic) and is_image_space(space)):
+        return {}
+    return {"obs_dtype": torch.uint8, "channels_last": bool(policy.body.channels_last)}
 
 
 def _scale(space: gym.spaces.Box) -> float:
@@ -95,21 +127,17 @@ class _Torso(nn.Module):
         self.fc = nn.Sequential(init_linear(fc, HIDDEN_GAIN) if orthogonal else fc, nn.ReLU())
         self.in_shape, self.out_dim, self.scale = in_shape, hidden, float(scale)
 
+    def nhwc(self, x: Tensor) -> bool:
+        """Whether a batch ``x`` ``(B, C, H, W)`` runs the convolutions in NHWC order."""
+        return self.channels_last and x.device.type == "cpu" and (
+            torch.is_grad_enabled() or x.shape[0] >= CHANNELS_LAST_MIN_BATCH)
+
     def forward(self, obs: Tensor) -> Tensor:
-        """obs ``(*batch, C, H, W)`` of any real dtype → features ``(*batch, out_dim)``."""
+        """obs ``(*batch, C, H, W)`` of any real dtype, in either memory order → features
+        ``(*batch, out_dim)``."""
         batch = obs.shape[:-3]
         x = obs.reshape(-1, *self.in_shape)
-        dtype = self.fc[0].weight.dtype
-        if x.dtype != dtype:
-            x = x.to(dtype).mul_(self.scale)  # a fresh tensor: scale it in place
-        else:
-            x = x * self.scale
-        if self.channels_last and x.device.type == "cpu" and (
-                torch.is_grad_enabled() or x.shape[0] >= CHANNELS_LAST_MIN_BATCH):
-            # oneDNN's NHWC convolutions (same values, another memory order; Flatten reads
-            # them in (C, H, W) order): fwd + bwd ~20% faster on CPU, small no-grad batches
-            # (acting) a little slower, benchmarks/cnn_layout.py
-            x = x.contiguous(memory_format=torch.channels_last)
+        x = scaled_input(x, self.scale, self.fc[0].weight.dtype, self.nhwc(x))
         return self.fc(self.convs(x)).reshape(*batch, self.out_dim)
 
 
