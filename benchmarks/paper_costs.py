@@ -3,6 +3,7 @@ every algorithm on each basic task, one process, one torch thread (pin it to one
 
     taskset -c 0 python benchmarks/paper_costs.py [--tasks rllab/CartPoleBalancing-v0,...]
         [--algos random,reinforce,...] [--iterations 2] [--seeds 5] [--workers 2] [--write]
+        [--options JSON] [--versus JSON]
 
 For each (task, column) it prints env steps per CPU-second including updates (the first
 iteration of each column is a warm-up that is not counted: Numba compiles the env kernels
@@ -12,18 +13,22 @@ rollout storage around it), baseline fit (the linear baseline's ridge fits), boo
 ask/tell) — and what one run and the suite cost at that speed (``--seeds`` runs per cell, on
 ``--workers`` cores).
 
-CEM's steps/s is its floor at full-length episodes — one generation of ask, the batched
-population rollout of every member for the horizon (episodes kept going past their end) and
-tell, timed — since a run spends nearly all of its 25 M steps there once its candidates
-balance; the timed first iterations (episodes of a few dozen steps, where a generation's ask
-and env reset outweigh its steps) are printed beside it. The sampling split counts
-``collect`` wherever it is called from (``collect_gae`` imports it at call time).
+CEM's and CMA-ES's steps/s are their floor at full-length episodes, since a run spends nearly
+all of its 25 M steps there once its candidates balance: an iteration as the protocol runs it —
+with ``iteration: samples`` (rllab's batch criterion) populations asked until their episodes
+total 50,000 steps, every member up to the one that reaches it told at once (CEM: one
+population of 100; CMA-ES: 4 asks of 30, 100 members told) — each population in one batched
+rollout with episodes kept going past their end, timed after one warm-up iteration. The timed
+first iterations of training (short episodes, where an iteration's asks and env resets
+outweigh its steps) are printed beside them. The sampling split counts ``collect`` wherever it
+is called from (``collect_gae`` imports it at call time).
 
 DDPG is timed with updates from its first step (``learning_starts=0``), so its figure is the
 cost of the 190,000 of its 200,000 steps that update. CMA-ES at the paper's 100-50-25 policy
-(6,852 parameters on Cart-Pole) also gets its own split — ``ask`` (drawing the candidates:
-O(N²) each), ``tell`` (the rank-μ update of C: O(μN²)) and one eigendecomposition of C, which
-``cma`` repeats lazily every ``1 / ((c1 + cμ) N 10)`` iterations (≈ 43 here) — and its
+(6,851 parameters on Cart-Pole: the search policy has no log σ) also gets its own split —
+``ask`` (drawing the candidates: O(N²) each), the batched rollout, ``tell`` (the rank-μ update
+of C: O(μN²)) and one eigendecomposition of C, which ``cma`` repeats lazily every
+⌈1 / ((c1 + cμ) N 10)⌉ iterations (43 here; it counts tells, so batch iterations) — and its
 steps/s includes that eigendecomposition spread over its gap.
 
 ``--write`` puts the measured figures into policylab/bench/speeds.yaml (``steps_per_second:
@@ -36,6 +41,7 @@ import argparse
 import datetime
 import functools
 import json
+import math
 import os
 import re
 import sys
@@ -166,11 +172,12 @@ def _config(protocol: Any, task: str, algo: str, iterations: int) -> tuple[dict,
 
 
 def measure(protocol: Any, task: str, algo: str, iterations: int,
-            cma_generations: int = 3, options: dict[str, Any] | None = None) -> Row:
+            cma_iterations: int = 1, options: dict[str, Any] | None = None) -> Row:
     """Train ``algo`` for ``iterations`` iterations of the protocol's budget on ``task``
-    after one warm-up iteration (not counted), and split its CPU time. CMA-ES stops after
-    ``cma_generations`` generations instead (50,000 steps are dozens of its generations while
-    episodes are short, each of them seconds at N = 6,852)."""
+    after one warm-up iteration (not counted), and split its CPU time. CMA-ES trains
+    ``cma_iterations`` iterations instead, without the warm-up (an early iteration of the
+    paper protocol asks thousands of members while the pole falls at once: tens of seconds
+    at N = 6,851); CEM's and CMA-ES's figures are then their floor (:func:`_batch_floor`)."""
     import policylab as pl
 
     opts, env, full = _config(protocol, task, algo, iterations)
@@ -181,47 +188,36 @@ def measure(protocol: Any, task: str, algo: str, iterations: int,
         pl.train(algo, env, seed=1, config={**opts, "total_timesteps": per_iter}, num_threads=1)
     split = Split()
     split.install()
-    cma_parts: dict[str, float] = {}
-    if algo == "cmaes":
-        cma_parts = _instrument_cma()
     stop = None
     if algo == "cmaes":
         def stop(run: Any) -> bool:
-            return run.iteration < cma_generations
+            return run.iteration < cma_iterations
     try:
         t0 = time.process_time()
         agent = pl.train(algo, env, seed=0, config=opts, num_threads=1, callback=stop)
         row.cpu = time.process_time() - t0
     finally:
         split.uninstall()
-        if algo == "cmaes":
-            _uninstrument_cma()
     row.steps = int(agent.iteration_stats[-1][0])
     row.parts = dict(split.total)
     row.parts["update"] = row.cpu - sum(v for k, v in split.total.items() if k != "update")
+    horizon = int(opts.get("max_episode_steps") or 500)
+    trained = {"measured_steps": row.steps, "measured_cpu": row.cpu,
+               "measured_episodes": float(sum(s[2] for s in agent.iteration_stats)),
+               "measured_update": row.parts["update"]}
     if algo == "cmaes":
-        row.extra = _cma_eigh(agent, cma_parts, row, int(opts.get("max_episode_steps") or 500))
+        row.extra = {**_cma_floor(agent, opts, row, horizon), **trained}
     if algo == "cem":
-        row.extra = _cem_floor(agent, opts, row, int(opts.get("max_episode_steps") or 500))
+        row.extra = {**_cem_floor(agent, opts, row, horizon), **trained}
     return row
 
 
-def _cem_floor(agent: Any, opts: dict[str, Any], row: Row, horizon: int) -> dict[str, float]:
-    """CEM at full-length episodes, where a run spends nearly all of its steps once its
-    candidates balance (the timed first iterations play episodes of a few dozen steps, each
-    generation then costs its ask and env reset more than its steps): one generation — ask,
-    one batched population rollout of every member for ``horizon`` steps (episodes are kept
-    going past their end: only the cost is wanted), tell — timed."""
-    from policylab.blackbox.cem import CEM
-    from policylab.blackbox.params import ParamView
-    from policylab.blackbox.population import evaluate_population, make_population_env
+def _endless_population_env(agent: Any, copies: int) -> tuple[Any, list[float]]:
+    """The population env of ``copies`` copies whose episodes never end (a run's floor: only
+    the cost is wanted), and the CPU seconds spent inside its ``step`` (a one-item list)."""
+    from policylab.blackbox.population import make_population_env
 
-    policy = agent.policy
-    popsize, k = int(opts["popsize"]), int(opts.get("episodes_per_member", 1))
-    es = CEM(ParamView(policy).get(), init_std=float(opts["init_std"]), popsize=popsize,
-             elite_frac=float(opts["elite_frac"]), extra_std=float(opts["extra_std"]),
-             extra_decay_time=float(opts["extra_decay_time"]), rng=np.random.default_rng(0))
-    venv = make_population_env(agent.env_id or agent.env_factory, popsize * k, 0)
+    venv = make_population_env(agent.env_id or agent.env_factory, copies, 0)
     step, env_s = venv.step, [0.0]
 
     def endless(actions: np.ndarray) -> Any:
@@ -232,125 +228,111 @@ def _cem_floor(agent: Any, opts: dict[str, Any], row: Row, horizon: int) -> dict
                            truncated=np.zeros_like(tr.truncated))
 
     venv.step = endless
-    gamma = float(opts["gamma"]) if opts.get("fitness") == "discounted" else None
-    evaluate_population(venv, policy, es.ask(), k, 0, horizon, gamma)  # warm-up
-    gens, t_update, t_eval = 3, 0.0, 0.0
-    env_s[0] = 0.0
-    steps = 0
-    for g in range(gens):
-        t = time.process_time()
-        thetas = es.ask()
-        t_update += time.process_time() - t
-        t = time.process_time()
-        res = evaluate_population(venv, policy, thetas, k, g + 1, horizon, gamma)
-        t_eval += time.process_time() - t
-        steps += res.steps
-        t = time.process_time()
-        es.tell(thetas, res.fitness("discounted" if gamma is not None else "undiscounted"))
-        t_update += time.process_time() - t
-    venv.close()
-    measured = row.sps
-    row.cpu, row.steps = t_update + t_eval, steps
-    row.parts = {"env": env_s[0], "sampling": t_eval - env_s[0], "update": t_update,
-                 "baseline": 0.0, "bookkeeping": 0.0}
-    row.note = "at full-length episodes (a run's floor)"
-    return {"measured_sps": measured, "popsize": popsize, "generations": gens}
+    return venv, env_s
 
 
-_CMA_PATCH: list[tuple[Any, str, Any]] = []
-
-
-def _instrument_cma() -> dict[str, float]:
-    from policylab.blackbox.cmaes import CMAES
-
-    parts = {"ask": 0.0, "tell": 0.0, "iterations": 0, "popsize": 0}
-    for name in ("ask", "tell"):
-        fn = CMAES.__dict__[name]
-
-        def timed(self: Any, *a: Any, _fn: Any = fn, _name: str = name, **k: Any) -> Any:
-            t = time.process_time()
-            parts["popsize"] = self.popsize
-            try:
-                return _fn(self, *a, **k)
-            finally:
-                parts[_name] += time.process_time() - t
-                if _name == "tell":
-                    parts["iterations"] += 1
-
-        _CMA_PATCH.append((CMAES, name, fn))
-        setattr(CMAES, name, timed)
-    return parts
-
-
-def _uninstrument_cma() -> None:
-    for owner, name, fn in _CMA_PATCH:
-        setattr(owner, name, fn)
-    _CMA_PATCH.clear()
-
-
-def _cma_eigh(agent: Any, parts: dict[str, float], row: Row, horizon: int) -> dict[str, float]:
-    """One eigendecomposition of a dense N×N covariance like cma's (np.linalg.eigh on a
-    symmetric positive-definite matrix near the identity), timed, and cma's lazy gap."""
-    from policylab.blackbox.params import ParamView
-
-    n = ParamView(agent.policy).dim
-    rng = np.random.default_rng(0)
-    g = rng.standard_normal((n, n))
-    C = np.eye(n) + (0.01 / np.sqrt(n)) * (g + g.T)
-    del g
-    t = time.process_time()
-    np.linalg.eigh(C)
-    eigh_s = time.process_time() - t
-    del C
-    import cma
-
-    probe = cma.CMAEvolutionStrategy(np.zeros(n), 1.0, {"verbose": -9, "seed": 1,
-                                                       "CMA_diagonal": False})
-    gap = float(probe.sm.lazy_update_gap)
-    del probe
-    row_steps = row.steps
-    its = max(int(parts["iterations"]), 1)
-    gen_s = (parts["ask"] + parts["tell"]) / its  # the strategy's own cost per generation
-    # a run's floor: every episode its full horizon, popsize x horizon steps a generation. The
-    # timed generations' episodes were short (random policies fail fast), so the env and the
-    # batched forward are timed here over full-length steps of the population env
-    popsize = int(parts["popsize"])
-    env_s, act_s = _population_step_cost(agent, popsize, horizon)
-    full = popsize * horizon
-    per_gen = gen_s + eigh_s / gap + horizon * (env_s + act_s)
-    row.cpu, row.steps = per_gen, full  # steps/s at that floor
-    row.parts = {"env": horizon * env_s, "sampling": horizon * act_s,
-                 "update": gen_s + eigh_s / gap, "baseline": 0.0, "bookkeeping": 0.0}
-    row.note = "at full-length episodes (a run's floor)"
-    return {"dim": n, "ask_s": parts["ask"] / its, "tell_s": parts["tell"] / its,
-            "eigh_s": eigh_s, "eigh_gap": gap, "popsize": popsize,
-            "measured_steps_per_generation": row_steps / its, "generations": its}
-
-
-def _population_step_cost(agent: Any, popsize: int, steps: int) -> tuple[float, float]:
-    """CPU seconds of one step of the ``popsize``-copy population env (autoresetting) and of
-    one batched forward of ``popsize`` members, averaged over ``steps`` steps."""
-    from policylab.blackbox.params import ParamView
-    from policylab.blackbox.population import make_population_env
-    from policylab.blackbox.recurrent_population import make_population
+def _batch_floor(agent: Any, es: Any, opts: dict[str, Any], row: Row, horizon: int,
+                 iterations: int = 2) -> dict[str, float]:
+    """A black-box method's iteration at full-length episodes, where a run spends nearly all
+    of its steps once its candidates balance (the timed first iterations play episodes of a
+    few dozen steps): as ``run_search`` iterates — one population asked, evaluated in one
+    batched rollout (episodes kept going past their end) and told; with ``samples_per_iteration``
+    (rllab's batch criterion, the paper protocol's ``iteration: samples``) populations asked
+    until their steps reach it and the members up to that one told at once. One warm-up
+    iteration, then ``iterations`` timed. Rewrites ``row`` with the floor (steps counted as
+    the run counts them: the members told)."""
+    from policylab.blackbox.population import evaluate_population, take_members
 
     policy = agent.policy
-    theta = ParamView(policy).get()
-    rng = np.random.default_rng(0)
-    pop = make_population(policy, theta + rng.standard_normal((popsize, len(theta))))
-    venv = make_population_env(agent.env_id or agent.env_factory, popsize, 0)
-    obs = venv.reset(seed=0)
-    act = pop.act(obs)
-    t = time.process_time()
-    for _ in range(steps):
-        act = pop.act(obs)
-    act_s = (time.process_time() - t) / steps
-    t = time.process_time()
-    for _ in range(steps):
-        obs = venv.step(act).obs
-    env_s = (time.process_time() - t) / steps
+    k = int(opts.get("episodes_per_member", 1))
+    samples = opts.get("samples_per_iteration")
+    kind = "discounted" if opts.get("fitness") == "discounted" else "undiscounted"
+    gamma = float(opts["gamma"]) if kind == "discounted" else None
+    venv, env_s = _endless_population_env(agent, es.popsize * k)
+    parts = {"ask": 0.0, "eval": 0.0, "tell": 0.0}
+
+    def iteration(seed: int) -> tuple[int, int, int]:
+        asked, results = [], []
+        while not results or (samples is not None
+                              and sum(r.steps for r in results) < samples):
+            t = time.process_time()
+            asked.append(es.ask())
+            parts["ask"] += time.process_time() - t
+            t = time.process_time()
+            results.append(evaluate_population(venv, policy, asked[-1], k, seed, horizon, gamma))
+            parts["eval"] += time.process_time() - t
+        n, res = (take_members(results, int(samples)) if samples is not None
+                  else (len(asked[0]), results[0]))
+        t = time.process_time()
+        es.tell(np.concatenate(asked)[:n], res.fitness(kind))
+        parts["tell"] += time.process_time() - t
+        return res.steps, len(asked), n
+
+    iteration(0)  # warm-up
+    for key in parts:
+        parts[key] = 0.0
+    env_s[0] = 0.0
+    steps = asks = members = 0
+    for g in range(iterations):
+        s, a, m = iteration(g + 1)
+        steps, asks, members = steps + s, asks + a, members + m
     venv.close()
-    return env_s, act_s
+    measured = row.sps
+    row.cpu, row.steps = parts["ask"] + parts["eval"] + parts["tell"], steps
+    row.parts = {"env": env_s[0], "sampling": parts["eval"] - env_s[0],
+                 "update": parts["ask"] + parts["tell"], "baseline": 0.0, "bookkeeping": 0.0}
+    row.note = "at full-length episodes (a run's floor)"
+    return {"measured_sps": measured, "popsize": es.popsize, "iterations": iterations,
+            "asks": asks / iterations, "members": members / iterations,
+            "ask_s": parts["ask"] / iterations, "tell_s": parts["tell"] / iterations,
+            "eval_s": parts["eval"] / iterations}
+
+
+def _cem_floor(agent: Any, opts: dict[str, Any], row: Row, horizon: int) -> dict[str, float]:
+    """CEM's :func:`_batch_floor` (at the paper's setting one population of 100 full-length
+    episodes is the 50,000 samples of an iteration)."""
+    from policylab.blackbox.cem import CEM
+    from policylab.blackbox.params import ParamView
+
+    es = CEM(ParamView(agent.policy).get(), init_std=float(opts["init_std"]),
+             popsize=int(opts["popsize"]), elite_frac=float(opts["elite_frac"]),
+             extra_std=float(opts["extra_std"]),
+             extra_decay_time=float(opts["extra_decay_time"]), rng=np.random.default_rng(0))
+    return _batch_floor(agent, es, opts, row, horizon)
+
+
+def _cma_floor(agent: Any, opts: dict[str, Any], row: Row, horizon: int) -> dict[str, float]:
+    """CMA-ES's :func:`_batch_floor` at the run's dimension (with the paper protocol's batch
+    criterion: 4 asks of 30 for the 100 members of 50,000 full-length steps, all told at
+    once), plus ``cma``'s lazy eigendecomposition of C: one of the same strategy's, timed
+    (``sm.update_now(-1)``: cma's own ``_decompose_C``, np.linalg.eigh by default, on the C of
+    its timed tells) and spread over ``cma``'s gap, which counts tells — 1 / ((c1 + cμ) N 10),
+    about 43 of them at N = 6,851 (so none falls in the three iterations timed), ~12
+    decompositions a run of 500 batch iterations instead of ~39 in ~1,700 one-population
+    generations."""
+    from policylab.algos.cmaes import strategy_options
+    from policylab.blackbox.cmaes import CMAES
+    from policylab.blackbox.params import ParamView
+
+    theta = ParamView(agent.policy).get()
+    popsize = opts.get("popsize")
+    es = CMAES(theta, sigma0=float(opts["sigma0"]),
+               popsize=None if popsize is None else int(popsize),
+               diagonal=bool(opts.get("diagonal", False)), rng=np.random.default_rng(0),
+               options=strategy_options(opts.get("sigma_adaptation", "auto"),
+                                        opts.get("samples_per_iteration")))
+    extra = _batch_floor(agent, es, opts, row, horizon)
+    eigh_s, gap = 0.0, float("inf")
+    sm = es.es.sm
+    if hasattr(sm, "lazy_update_gap"):  # the full sampler (sep-CMA keeps a diagonal)
+        # the check runs at each ask: a decomposition once count_tell ≥ last + gap
+        gap = float(max(math.ceil(sm.lazy_update_gap), 1))
+        t = time.process_time()
+        sm.update_now(-1)  # a decomposition now, whatever the gap
+        eigh_s = time.process_time() - t
+        row.cpu += extra["iterations"] * eigh_s / gap
+        row.parts["update"] += extra["iterations"] * eigh_s / gap
+    return {**extra, "dim": len(theta), "eigh_s": eigh_s, "eigh_gap": gap}
 
 
 # ---------------------------------------------------------------------------- report
@@ -370,17 +352,20 @@ def report(rows: list[Row], seeds: int, workers: int) -> None:
         print(f"{r.task:34s} {r.algo:9s} {r.sps:9.0f}  {parts}  {_fmt_time(r.run_seconds):>9s}")
         total += seeds * r.run_seconds
         by_algo[r.algo] = by_algo.get(r.algo, 0.0) + seeds * r.run_seconds
-        if r.extra and r.algo == "cem":
-            print(f"    cem popsize {r.extra['popsize']:.0f}: steps/s and per run {r.note}; "
-                  f"the timed first iterations (short episodes): "
-                  f"{r.extra['measured_sps']:.0f} steps/s")
-        elif r.extra:
+        if r.extra:
             e = r.extra
-            print(f"    cmaes N={e['dim']:.0f}, popsize {e['popsize']:.0f}: a generation's ask "
-                  f"{e['ask_s']:.2f} s + tell {e['tell_s']:.2f} s; one eigh {e['eigh_s']:.1f} s "
-                  f"every {e['eigh_gap']:.1f} generations; steps/s and per run {r.note} "
-                  f"(the {e['generations']:.0f} timed generations played "
-                  f"{e['measured_steps_per_generation']:.0f} steps each)")
+            print(f"    {r.algo} popsize {e['popsize']:.0f}: an iteration {e['asks']:.1f} ask(s), "
+                  f"{e['members']:.0f} members told; ask {e['ask_s']:.2f} s, batched rollout "
+                  f"{e['eval_s']:.2f} s, tell {e['tell_s']:.2f} s"
+                  + (f"; one eigh {e['eigh_s']:.1f} s (N = {e['dim']:.0f}) every "
+                     f"{e['eigh_gap']:.1f} iterations" if "eigh_s" in e else "")
+                  + f"; steps/s and per run {r.note}; the timed first iteration(s) of "
+                    f"training: {e['measured_sps']:.0f} steps/s"
+                  + (f" ({e['measured_episodes']:.0f} episodes of "
+                     f"{e['measured_steps'] / max(e['measured_episodes'], 1):.0f} steps on "
+                     f"average, {e['measured_cpu']:.1f} CPU s, update "
+                     f"{100 * e['measured_update'] / max(e['measured_cpu'], 1e-9):.0f} %)"
+                     if "measured_cpu" in e else ""))
     cmaes = by_algo.get("cmaes", 0.0)
     print(f"projected: {_fmt_time(total)} of one core for {seeds} seed(s) of these cells "
           f"({_fmt_time(total - cmaes)} without CMA-ES, {_fmt_time(cmaes)} CMA-ES); "
@@ -425,15 +410,16 @@ def write_speeds(rows: list[Row], path: Path = SPEEDS) -> None:
 
 def main() -> None:
     from policylab.bench.protocol import load_protocol
-    from policylab.bench.suites import suite
+    from policylab.bench.suites import suite, task_info
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tasks", default=",".join(t.id for t in suite("basic")),
                     help="comma-separated task ids (default: the basic suite)")
     ap.add_argument("--algos", default=",".join(COLUMNS), help="comma-separated columns")
     ap.add_argument("--iterations", type=int, default=2, help="timed iterations per cell")
-    ap.add_argument("--cma-generations", type=int, default=3,
-                    help="timed CMA-ES generations (its iterations are seconds each)")
+    ap.add_argument("--cma-iterations", type=int, default=1,
+                    help="CMA-ES iterations of training timed besides its floor (an early "
+                         "paper-protocol iteration takes tens of seconds)")
     ap.add_argument("--protocol", default="paper")
     ap.add_argument("--seeds", type=int, default=5, help="runs per cell in the projection")
     ap.add_argument("--workers", type=int, default=2, help="cores the projection divides by")
@@ -441,6 +427,11 @@ def main() -> None:
     ap.add_argument("--options", default="{}",
                     help='JSON overrides for the algorithms that have them, e.g. '
                          '\'{"gradient": "autograd"}\' to time the reference path')
+    ap.add_argument("--versus", default=None,
+                    help='JSON overrides timed against the protocol\'s own options in the same '
+                         'process, each cell both ways (the override first), printing the '
+                         'ratio, e.g. \'{"fit_passes": "whole"}\'; --write records the '
+                         "protocol's figures only")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -448,26 +439,46 @@ def main() -> None:
     tasks = [t for t in args.tasks.split(",") if t]
     algos = [a for a in args.algos.split(",") if a]
     print(f"{args.protocol} protocol, {args.iterations} timed iteration(s) per cell "
-          f"({args.cma_generations} generations for CMA-ES), one torch "
+          f"({args.cma_iterations} for CMA-ES), one torch "
           f"thread, CPU affinity {sorted(os.sched_getaffinity(0))}, "
           f"load average {os.getloadavg()[0]:.1f}")
-    rows = []
+    options = json.loads(args.options)
+    versus = json.loads(args.versus) if args.versus else None
+    rows, ratios = [], []
     for task in tasks:
         for algo in algos:
-            if not protocol.applies(__import__("policylab.bench.suites", fromlist=["x"])
-                                    .task_info(task).category, algo):
+            if not protocol.applies(task_info(task).category, algo):
                 continue
-            row = measure(protocol, task, algo, args.iterations, args.cma_generations,
-                          json.loads(args.options))
+            other = None
+            keys = protocol.run_config(task, task_info(task).category, algo)["options"]
+            if versus is not None and any(k in keys for k in versus):  # else nothing to compare
+                other = measure(protocol, task, algo, args.iterations, args.cma_iterations,
+                                {**options, **versus})
+                print(f"  {task} {algo} {args.versus}: {other.sps:.0f} steps/s "
+                      f"({other.steps} steps, {other.cpu:.1f} CPU s)", flush=True)
+            row = measure(protocol, task, algo, args.iterations, args.cma_iterations, options)
             rows.append(row)
             print(f"  {task} {algo}: {row.sps:.0f} steps/s ({row.steps} steps, "
                   f"{row.cpu:.1f} CPU s)", flush=True)
+            if other is not None:
+                ratios.append((row, other))
     print()
     report(rows, args.seeds, args.workers)
+    def upd(r: Row) -> float:  # the update's CPU seconds per 50,000 steps (an iteration)
+        return r.parts.get("update", 0.0) / max(r.steps, 1) * 50_000
+
+    if ratios:
+        print(f"the protocol's options against {args.versus}, same process:")
+    for row, other in ratios:
+        print(f"  {row.task:34s} {row.algo:9s} {row.sps:9.0f} vs {other.sps:9.0f} steps/s "
+              f"with {args.versus}: {row.sps / other.sps:.2f}x; update {upd(row):.2f} vs "
+              f"{upd(other):.2f} CPU s per 50,000 steps ({upd(other) / upd(row):.2f}x)")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     if args.json:
-        Path(args.json).write_text(json.dumps([r.__dict__ | {"sps": r.sps} for r in rows],
-                                              indent=1))
+        out = [r.__dict__ | {"sps": r.sps, "options": options} for r in rows]
+        out += [o.__dict__ | {"sps": o.sps, "options": {**options, **(versus or {})}}
+                for _, o in ratios]
+        Path(args.json).write_text(json.dumps(out, indent=1))
     if args.write:
         if args.protocol != "paper":
             raise SystemExit("--write records the paper protocol's figures; run with "

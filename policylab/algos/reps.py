@@ -42,7 +42,6 @@ from policylab.fast.lbfgs_passes import (
     FIT_PASSES,
     GRAD_MODES,
     choose_fit,
-    fit_policy_blocked,
     numpy_dist,
 )
 from policylab.nn import ActorCritic
@@ -92,8 +91,8 @@ class Config(BaseConfig):
     part of a benchmark run's identity."""
     fit_passes: str = "whole"
     """The L-BFGS fit's closed-form passes: 'whole' (each evaluation one pass over the batch) or
-    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.4× faster at the paper's
-    batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
+    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.25× faster a pass at the
+    paper's batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
     closed-form gradient runs; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
@@ -229,12 +228,12 @@ def train(cfg: Config, run: Run) -> ActorCritic:
         dual.eta = sol.eta
         weights = torch.as_tensor(sol.weights * len(sol.weights), dtype=torch.float32)
         act = buf.act.reshape(T * N, *buf.act.shape[2:])
-        fast, blocked = choose_fit(cfg, policy)
+        fast, passes = choose_fit(cfg, policy)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
             old = (numpy_dist(policy, flat_obs) if fast
                    else copy.deepcopy(policy.dist(flat_obs).detach()))
-        loss = (fit_policy_blocked if blocked else fit_policy)(cfg, policy, flat_obs, act, weights)
+        loss = fit_policy(cfg, policy, flat_obs, act, weights, passes=passes)
         with torch.no_grad():
             new = numpy_dist(policy, flat_obs) if fast else policy.dist(flat_obs)
             policy_kl = float(old.kl(new).mean())

@@ -41,7 +41,6 @@ from policylab.fast.lbfgs_passes import (
     FIT_PASSES,
     GRAD_MODES,
     choose_fit,
-    fit_policy_blocked,
     numpy_dist,
 )
 from policylab.nn import ActorCritic
@@ -109,8 +108,8 @@ class Config(BaseConfig):
     same gradient up to float rounding; not part of a benchmark run's identity."""
     fit_passes: str = "whole"
     """The L-BFGS fit's closed-form passes: 'whole' (each evaluation one pass over the batch) or
-    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.4× faster at the paper's
-    batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
+    'blocked' (row blocks of 2,048 that stay in cache, summed: ~1.25× faster a pass at the
+    paper's batch, equal to 'whole' to float rounding; policylab.fast.lbfgs_passes). Where the
     closed-form gradient runs; not part of a benchmark run's identity."""
 
     def validate(self) -> None:
@@ -204,11 +203,11 @@ def train(cfg: Config, run: Run) -> ActorCritic:
             buf.adv.copy_(weights.reshape(T, N))  # the weights travel with their sequences
             buf.v_target.copy_(G)
             x = buf.sequences()
-        fast, blocked = choose_fit(cfg, policy, sequences=carried is not None)
+        fast, passes = choose_fit(cfg, policy, sequences=carried is not None)
         with torch.no_grad():
             # a detached *copy*: log_std is a view of the parameter that the fit moves
             old = numpy_dist(policy, x) if fast else copy.deepcopy(policy.dist(x).detach())
-        loss = (fit_policy_blocked if blocked else fit_policy)(cfg, policy, x, act, weights)
+        loss = fit_policy(cfg, policy, x, act, weights, passes=passes)
         with torch.no_grad():
             new = numpy_dist(policy, x) if fast else policy.dist(x)
             kl = float(old.kl(new).mean())

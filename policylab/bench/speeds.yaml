@@ -19,15 +19,15 @@ steps_per_second:
     cmaes: {rllab/CartPoleBalancing-v0: 6404}
     ddpg: {rllab/CartPoleBalancing-v0: 345}
   paper:                                  # 50,000 steps per iteration = 100 copies x 500; benchmarks/paper_costs.py, 2026-12-22
-    # CPU time pinned to one core, load average 2 when written; cem, cmaes: a run's floor (full-length episodes; cmaes: the lazy eigendecompositions spread over their gap); ddpg: the steps that update
+    # CPU time pinned to one core, load average 3 when written; cem, cmaes: a run's floor (full-length episodes; cmaes: the lazy eigendecompositions spread over their gap); ddpg: the steps that update
     random: {rllab/AcrobotSwingUp-v0: 1634775, rllab/CartPoleBalancing-v0: 1035785, rllab/CartPoleSwingUp-v0: 1126426, rllab/DoubleInvertedPendulum-v0: 32064, rllab/MountainCar-v0: 181105}
     reinforce: {rllab/AcrobotSwingUp-v0: 120462, rllab/CartPoleBalancing-v0: 119269, rllab/CartPoleSwingUp-v0: 120543, rllab/DoubleInvertedPendulum-v0: 24945, rllab/MountainCar-v0: 69187}
     tnpg: {rllab/AcrobotSwingUp-v0: 57421, rllab/CartPoleBalancing-v0: 50966, rllab/CartPoleSwingUp-v0: 63228, rllab/DoubleInvertedPendulum-v0: 18194, rllab/MountainCar-v0: 41391}
-    rwr: {rllab/AcrobotSwingUp-v0: 16893, rllab/CartPoleBalancing-v0: 17968, rllab/CartPoleSwingUp-v0: 18340, rllab/DoubleInvertedPendulum-v0: 10910, rllab/MountainCar-v0: 25127}
-    reps: {rllab/AcrobotSwingUp-v0: 8536, rllab/CartPoleBalancing-v0: 6444, rllab/CartPoleSwingUp-v0: 8261, rllab/DoubleInvertedPendulum-v0: 6433, rllab/MountainCar-v0: 29043}
+    rwr: {rllab/AcrobotSwingUp-v0: 23156, rllab/CartPoleBalancing-v0: 18950, rllab/CartPoleSwingUp-v0: 22540, rllab/DoubleInvertedPendulum-v0: 12720, rllab/MountainCar-v0: 35460}
+    reps: {rllab/AcrobotSwingUp-v0: 11349, rllab/CartPoleBalancing-v0: 9671, rllab/CartPoleSwingUp-v0: 11173, rllab/DoubleInvertedPendulum-v0: 7989, rllab/MountainCar-v0: 40094}
     trpo: {rllab/AcrobotSwingUp-v0: 59945, rllab/CartPoleBalancing-v0: 65358, rllab/CartPoleSwingUp-v0: 48506, rllab/DoubleInvertedPendulum-v0: 16409, rllab/MountainCar-v0: 36127}
     cem: {rllab/AcrobotSwingUp-v0: 352901, rllab/CartPoleBalancing-v0: 304933, rllab/CartPoleSwingUp-v0: 252166, rllab/DoubleInvertedPendulum-v0: 22573, rllab/MountainCar-v0: 126843}
-    cmaes: {rllab/CartPoleBalancing-v0: 6055}
+    cmaes: {rllab/AcrobotSwingUp-v0: 15534, rllab/CartPoleBalancing-v0: 14777, rllab/CartPoleSwingUp-v0: 14626, rllab/DoubleInvertedPendulum-v0: 8201, rllab/MountainCar-v0: 15680}
     ddpg: {rllab/CartPoleBalancing-v0: 425}
 
 # Env steps per CPU second of each task alone, uniform random actions at the protocol's copies

@@ -12,15 +12,19 @@ gradients of row blocks,
 and :func:`blocked_logp_backward` runs the same closed-form pass block by block (``BLOCK_ROWS``
 rows), summing. A block's layers (2,048 × 175 floats) stay in the core's caches between the
 forward, the tanh derivative and the backward, where the whole batch's (35 MB) streams through
-memory for every elementwise pass: ~1.4× faster a pass on one core (benchmarks/paper_costs.py,
-docs/bench.md). The weight gradients then sum in another order, so they equal the whole-batch
-pass to float rounding, not bit for bit (a batch of at most one block is bit for bit the same;
+memory for every elementwise pass: ~1.25× faster a pass on one core (69 against 87 ms at
+50,000 rows; 1.1-1.3× an iteration's update in benchmarks/paper_costs.py; docs/bench.md).
+The weight gradients then sum in another order, so they equal the whole-batch pass to float
+rounding, not bit for bit (a batch of at most one block is bit for bit the same;
 tests/unit/test_lbfgs_passes.py). ``fit_passes='blocked'`` (a speed option of both algorithms,
-outside a benchmark run's identity) selects it where the closed-form gradient runs.
+outside a benchmark run's identity) selects it where the closed-form gradient runs
+(:func:`choose_fit`); the fit itself stays :func:`policylab.nn.fit.fit_policy`'s L-BFGS, which
+takes the blocked pass as its ``passes``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -31,32 +35,39 @@ from policylab.nn.actor_critic import ActorCritic
 from policylab.nn.score import GRAD_MODES, ScoreResult, choose, numpy_dist, weighted_logp_backward
 
 __all__ = ["BLOCK_ROWS", "FIT_PASSES", "GRAD_MODES", "blocked_logp_backward", "choose_fit",
-           "fit_policy_blocked", "numpy_dist"]
+           "numpy_dist"]
 
 FIT_PASSES = ("whole", "blocked")
 """The ``fit_passes`` option of RWR and REPS."""
 
 BLOCK_ROWS = 2048
-"""Rows per block: 1,024-4,096 ran alike at the paper's policy (8,192 slower: out of cache)."""
+"""Rows per block: 2,048-8,192 ran alike at the paper's policy (a pass 68-72 ms at 50,000
+rows; 1,024: 77 ms, whole: 87-89 ms, min of 7 alternated on one core, docs/bench.md)."""
 
 
-def choose_fit(cfg: Any, policy: Any, sequences: bool = False) -> tuple[bool, bool]:
-    """(whether the closed-form gradient runs, whether its L-BFGS passes run in blocks): the
-    config's ``gradient`` (``policylab.nn.score.choose``) and ``fit_passes`` options; blocks
-    only for the L-BFGS fit of a feed-forward policy (``sequences``: a recurrent policy's whole
-    env columns keep autograd)."""
+def choose_fit(cfg: Any, policy: Any, sequences: bool = False
+               ) -> tuple[bool, Callable[..., ScoreResult] | None]:
+    """(whether the closed-form gradient runs, the pass its L-BFGS fit runs or None): the
+    config's ``gradient`` (``policylab.nn.score.choose``) and ``fit_passes`` options. The pass
+    is :func:`blocked_logp_backward` only for the L-BFGS fit of a feed-forward policy
+    (``sequences``: a recurrent policy's whole env columns keep autograd), handed to
+    :func:`policylab.nn.fit.fit_policy` as its ``passes``; None keeps fit_policy's whole-batch
+    pass."""
     fast = not sequences and choose(cfg.gradient, policy)
-    return fast, fast and cfg.fit_passes == "blocked" and cfg.optimizer == "lbfgs"
+    blocked = fast and cfg.fit_passes == "blocked" and cfg.optimizer == "lbfgs"
+    return fast, blocked_logp_backward if blocked else None
 
 
 def blocked_logp_backward(policy: ActorCritic, obs: Tensor, act: Tensor, coef: Tensor,
-                          ent_coef: float = 0.0, rows: int = BLOCK_ROWS) -> ScoreResult:
-    """:func:`~policylab.nn.score.weighted_logp_backward` over row blocks, summed: writes ∂L/∂θ
-    into ``.grad`` of every actor parameter (overwriting) and returns L and its parts.
+                          ent_coef: float = 0.0, rows: int | None = None) -> ScoreResult:
+    """:func:`~policylab.nn.score.weighted_logp_backward` over row blocks of ``rows`` rows
+    (None: :data:`BLOCK_ROWS`), summed: writes ∂L/∂θ into ``.grad`` of every actor parameter
+    (overwriting) and returns L and its parts.
 
     Shapes: obs ``(B, *obs_shape)``; act ``(B,)`` or ``(B, d)``; coef ``(B,)``.
     """
     B = obs.shape[0]
+    rows = BLOCK_ROWS if rows is None else int(rows)
     params = list(policy.actor_parameters())
     total = [np.zeros(tuple(p.shape), dtype=p.detach().numpy().dtype) for p in params]
     loss = nll = entropy = 0.0
@@ -71,22 +82,3 @@ def blocked_logp_backward(policy: ActorCritic, obs: Tensor, act: Tensor, coef: T
     for acc, p in zip(total, params):
         p.grad = torch.from_numpy(acc)
     return ScoreResult(loss, nll, entropy)
-
-
-def fit_policy_blocked(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
-                       weights: Tensor, rows: int = BLOCK_ROWS) -> float:
-    """:func:`policylab.nn.fit.fit_policy`'s L-BFGS fit (the same optimizer and settings:
-    ``fit_iters`` iterations, step 1, strong-Wolfe line search) on :func:`blocked_logp_backward`.
-    Returns the final weighted negative log-likelihood. Shapes as ``fit_policy``'s."""
-    from policylab.nn.fit import weighted_nll
-
-    opt = torch.optim.LBFGS(policy.actor_parameters(), lr=1.0, max_iter=cfg.fit_iters,
-                            line_search_fn="strong_wolfe")
-    coef = weights / weights.sum()  # −Σ u_t log π_t / Σ u_t = −Σ c_t log π_t
-
-    def closure() -> Tensor:
-        return torch.tensor(blocked_logp_backward(policy, obs, act, coef, rows=rows).loss)
-
-    opt.step(closure)
-    with torch.no_grad():
-        return float(weighted_nll(numpy_dist(policy, obs).log_prob(act), weights))

@@ -12,6 +12,7 @@ Building blocks that several algorithms share (docs/architecture.md):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -20,7 +21,7 @@ from torch import Tensor
 from policylab.data import minibatches
 from policylab.data.sequence import SequenceBatch, SequenceBuffer, sequence_minibatches
 from policylab.nn.actor_critic import ActorCritic
-from policylab.nn.score import choose, numpy_dist, weighted_logp_backward
+from policylab.nn.score import ScoreResult, choose, numpy_dist, weighted_logp_backward
 
 
 def value_loss(value: Tensor, v_target: Tensor) -> Tensor:
@@ -70,9 +71,14 @@ def fit_recurrent_critic(policy, opt: torch.optim.Optimizer, buf: SequenceBuffer
 
 
 def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
-               weights: Tensor) -> float:
+               weights: Tensor, *, passes: Callable[..., ScoreResult] | None = None) -> float:
     """Maximise the weighted log-likelihood of the batch: ``fit_iters`` L-BFGS iterations
     (strong-Wolfe line search) or Adam epochs.  Returns the final loss.
+
+    ``passes`` replaces the L-BFGS evaluations' closed-form pass where that runs (a function
+    with :func:`~policylab.nn.score.weighted_logp_backward`'s signature and result: RWR's and
+    REPS's ``fit_passes='blocked'`` hands in :mod:`policylab.fast.lbfgs_passes`'s); None is
+    ``weighted_logp_backward`` itself.
 
     Shapes: obs (B, *obs_shape), act (B, *act_shape), weights (B,).  For a recurrent policy
     ``obs`` is the rollout's :class:`~policylab.data.sequence.SequenceBatch` of whole env
@@ -87,11 +93,12 @@ def fit_policy(cfg: Any, policy: ActorCritic, obs: Tensor, act: Tensor,
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.fit_iters,
                                 line_search_fn="strong_wolfe")
         coef = weights / weights.sum()  # −Σ u_t log π_t / Σ u_t = −Σ c_t log π_t
+        backward = passes or weighted_logp_backward
 
         def closure() -> Tensor:
             opt.zero_grad(set_to_none=True)
             if closed:
-                return torch.tensor(weighted_logp_backward(policy, obs, act, coef).loss)
+                return torch.tensor(backward(policy, obs, act, coef).loss)
             loss = weighted_nll(policy.dist(obs).log_prob(act), weights)
             loss.backward()
             return loss

@@ -1,7 +1,8 @@
-"""A paper-protocol run on the speed paths (closed-form gradients, the batched population with
-its discounted fitness and rllab's samples-per-iteration criterion, Random's block draws),
-killed after 3 iterations and resumed from its checkpoint, ends with the same parameters as an
-uninterrupted run (a small batch keeps it fast)."""
+"""A paper-protocol run on the speed paths (closed-form gradients, RWR's and REPS's L-BFGS passes
+in row blocks, the batched population with its discounted fitness and rllab's
+samples-per-iteration criterion, Random's block draws), killed after 3 iterations and resumed
+from its checkpoint, ends with the same parameters as an uninterrupted run (a small batch
+keeps it fast)."""
 
 from __future__ import annotations
 
@@ -27,9 +28,15 @@ def _kill_at_3(run) -> None:
 
 
 @pytest.mark.parametrize("algo", ["reinforce", "rwr", "reps", "cem", "cmaes", "random"])
-def test_killed_paper_run_resumes_to_the_same_parameters(tmp_path, algo: str) -> None:
+def test_killed_paper_run_resumes_to_the_same_parameters(tmp_path, algo: str,
+                                                         monkeypatch) -> None:
     cfg = load_protocol("paper").run_config(TASK, "basic", algo, iterations=6, batch_size=300)
     opts = dict(cfg["options"])
+    if algo in ("rwr", "reps"):
+        from policylab.fast import lbfgs_passes
+
+        assert opts["fit_passes"] == "blocked"
+        monkeypatch.setattr(lbfgs_passes, "BLOCK_ROWS", 128)  # 300 rows: 3 blocks, one short
     if algo in ("cem", "cmaes"):
         assert opts["fitness"] == "discounted"
         assert opts["samples_per_iteration"] == 300  # rllab's batch_size criterion

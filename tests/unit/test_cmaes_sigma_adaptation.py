@@ -1,5 +1,6 @@
 """CMA-ES's sigma_adaptation: rllab's batch criterion (several asks per tell) runs at 300+
-parameters, where cma's own choice, TPA, stops at the second iteration; the protocols' choices."""
+parameters, where cma's own choice, TPA, stops at the second iteration; below 300 'auto' is
+'csa'; the protocols' choices."""
 
 from __future__ import annotations
 
@@ -53,3 +54,15 @@ def test_the_protocols_choices() -> None:
     quick = load_protocol("quick").run_config("rllab/CartPoleBalancing-v0", "basic", "cmaes")
     assert paper["options"]["sigma_adaptation"] == "csa"  # rllab's bundled cma 1.1.06
     assert quick["options"]["sigma_adaptation"] == "auto"  # what the committed store ran
+
+
+def test_below_tpas_dimension_auto_and_csa_are_the_same_run() -> None:
+    """58 parameters: cma's own choice is CSA, so 'auto' and 'csa' give the same parameters."""
+    import torch
+
+    runs = [pl.train("cmaes", "CartPole-v1", seed=0, total_timesteps=3000, num_threads=1,
+                     config={"sigma_adaptation": s}) for s in ("auto", "csa")]
+    a, b = (r.policy.state_dict() for r in runs)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    first, second = ([r[:3] for r in run.iteration_stats] for run in runs)
+    assert first == second and len(first) > 2  # the same iterations (the wall times differ)

@@ -5,6 +5,7 @@ blocked fit follows the whole one, and the options select it only where it appli
 from __future__ import annotations
 
 import copy
+from functools import partial
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ import torch
 import policylab as pl
 from policylab.bench.protocol import load_protocol
 from policylab.errors import ConfigError
-from policylab.fast.lbfgs_passes import blocked_logp_backward, choose_fit, fit_policy_blocked
+from policylab.fast.lbfgs_passes import blocked_logp_backward, choose_fit
 from policylab.nn import ActorCritic
 from policylab.nn.fit import fit_policy
 from policylab.nn.score import weighted_logp_backward
@@ -72,7 +73,8 @@ def test_the_blocked_fit_follows_the_whole_fit() -> None:
     start = copy.deepcopy(policy)
     weights = coef * len(coef)
     loss_whole = fit_policy(cfg, policy, obs, act, weights)
-    loss_blocked = fit_policy_blocked(cfg, twin, obs, act, weights, rows=512)
+    loss_blocked = fit_policy(cfg, twin, obs, act, weights,
+                              passes=partial(blocked_logp_backward, rows=512))
     assert loss_blocked == pytest.approx(loss_whole, rel=1e-4)
     moved = [(b - a).abs().max().item() for a, b in zip(
         twin.actor_parameters(), start.actor_parameters())]
@@ -84,26 +86,34 @@ def test_the_blocked_fit_follows_the_whole_fit() -> None:
 def test_the_options_select_blocks_only_where_they_apply() -> None:
     policy, *_ = _batch(False, 10)
     cfg = SimpleNamespace(gradient="auto", fit_passes="blocked", optimizer="lbfgs")
-    assert choose_fit(cfg, policy) == (True, True)
+    assert choose_fit(cfg, policy) == (True, blocked_logp_backward)
     assert choose_fit(SimpleNamespace(**{**vars(cfg), "optimizer": "adam"}), policy) == (
-        True, False)
+        True, None)
     assert choose_fit(SimpleNamespace(**{**vars(cfg), "gradient": "autograd"}), policy) == (
-        False, False)
+        False, None)
     assert choose_fit(SimpleNamespace(**{**vars(cfg), "fit_passes": "whole"}), policy) == (
-        True, False)
-    assert choose_fit(cfg, policy, sequences=True) == (False, False)
+        True, None)
+    assert choose_fit(cfg, policy, sequences=True) == (False, None)
     with pytest.raises(ConfigError, match="fit_passes"):
         pl.train("rwr", "Pendulum-v1", total_timesteps=100, config={"fit_passes": "tiles"})
 
 
 @pytest.mark.parametrize("algo", ["reps", "rwr"])
-def test_blocked_runs_train_and_stay_outside_the_hash(algo: str) -> None:
+def test_blocked_runs_train_and_stay_outside_the_hash(algo: str, monkeypatch) -> None:
     from policylab.bench.store import config_hash
+    from policylab.fast import lbfgs_passes
 
+    calls = []  # the algorithm's fit runs the blocked pass (through nn.fit's fit_policy)
+    monkeypatch.setattr(lbfgs_passes, "blocked_logp_backward",
+                        lambda *a, **k: calls.append(1) or blocked_logp_backward(*a, **k))
     cfg = {"total_timesteps": 400, "num_envs": 2, "num_steps": 100, "hidden": [16],
            "fit_iters": 3, "fit_passes": "blocked"}
     agent = pl.train(algo, "Pendulum-v1", seed=0, config=cfg)
     assert np.isfinite(agent.evaluate(n_episodes=1, seed=0)).all()
+    assert len(calls) >= 2  # two iterations, at least one L-BFGS evaluation each
+    calls.clear()
+    pl.train(algo, "Pendulum-v1", seed=0, config={**cfg, "fit_passes": "whole"})
+    assert not calls
     paper = load_protocol("paper").run_config("rllab/CartPoleBalancing-v0", "basic", algo)
     quick = load_protocol("quick").run_config("rllab/CartPoleBalancing-v0", "basic", algo)
     assert paper["options"]["fit_passes"] == "blocked"

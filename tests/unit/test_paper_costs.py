@@ -71,3 +71,57 @@ def test_split_counts_nested_parts_once(monkeypatch):
     assert split.total["env"] == 6.0
     assert split.total["sampling"] == 3.0  # its own time, the env call inside excluded
     assert not getattr(Owner.outer, "_split_wrapped", False)  # restored
+
+
+def _search_agent(hidden: int = 4):
+    from types import SimpleNamespace
+
+    import gymnasium as gym
+    import numpy as np
+
+    from policylab.algos.cem import Config, build_policy
+
+    cfg = Config(hidden=(hidden,))
+    policy = build_policy(cfg, gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+                          gym.spaces.Discrete(2))
+    return SimpleNamespace(policy=policy, env_id="CartPole-v1", env_factory=None)
+
+
+def test_the_batch_floor_iterates_as_the_batch_criterion(monkeypatch):
+    """rllab's batch criterion at full-length episodes: populations of 3 asked until their
+    20-step episodes reach 100 steps (2 asks), the 5 members up to it told at once; the steps
+    counted are the told members', the evaluated sixth member's are not."""
+    import numpy as np
+
+    from policylab.blackbox.cem import CEM
+    from policylab.blackbox.params import ParamView
+
+    pc = _module()
+    agent = _search_agent()
+    es = CEM(ParamView(agent.policy).get(), init_std=1.0, popsize=3, elite_frac=0.4,
+             rng=np.random.default_rng(0))
+    told = []
+    tell = es.tell
+    monkeypatch.setattr(es, "tell", lambda thetas, f: told.append(len(f)) or tell(thetas, f))
+    opts = {"samples_per_iteration": 100, "fitness": "discounted", "gamma": 0.99}
+    row = pc.Row("CartPole-v1", "cem")
+    extra = pc._batch_floor(agent, es, opts, row, horizon=20, iterations=2)
+    assert told == [5, 5, 5]  # the warm-up iteration and the two timed ones
+    assert extra["asks"] == 2 and extra["members"] == 5
+    assert row.steps == 2 * 5 * 20
+    assert row.cpu == sum(row.parts.values()) > 0
+    assert abs(extra["ask_s"] + extra["eval_s"] + extra["tell_s"] - row.cpu / 2) < 1e-9
+
+
+def test_the_cma_floor_spreads_one_decomposition_over_cmas_gap():
+    pc = _module()
+    agent = _search_agent(hidden=8)  # 58 parameters
+    opts = {"samples_per_iteration": 200, "fitness": "undiscounted", "sigma0": 1.0,
+            "popsize": None, "diagonal": False, "sigma_adaptation": "csa"}
+    row = pc.Row("CartPole-v1", "cmaes")
+    extra = pc._cma_floor(agent, opts, row, horizon=10)
+    assert extra["dim"] == 58 and extra["popsize"] == 16  # cma's 4 + 3 ln 58
+    assert extra["asks"] == 2 and extra["members"] == 20  # 16 + 4 members of 10 steps
+    assert 0 < extra["eigh_gap"] < 10 and extra["eigh_s"] > 0
+    parts = extra["ask_s"] + extra["eval_s"] + extra["tell_s"]
+    assert abs(row.cpu / extra["iterations"] - parts - extra["eigh_s"] / extra["eigh_gap"]) < 1e-9

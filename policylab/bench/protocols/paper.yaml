@@ -134,7 +134,7 @@ algorithms:
       bootstrap_truncated: {value: false, source: "rllab 450f0f7 sampler/base.py process_samples (algos/batch_polopt.py): the value after every path end is 0, horizon cuts included, so a path cut at the horizon ends like a terminal one (policylab bootstraps a time-limit cut from the baseline unless told otherwise)"}
       fit_passes:
         value: blocked
-        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.4x faster a loss-and-gradient pass at 50,000 rows (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper RWR run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
+        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.25x faster a loss-and-gradient pass at 50,000 rows on one core (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper RWR run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
   reps:
     kind: batch
     # policylab's REPS has no recurrent policy: on the partially observable tasks it keeps the
@@ -143,7 +143,7 @@ algorithms:
     options:
       fit_passes:
         value: blocked
-        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.4x faster a loss-and-gradient pass at 50,000 rows (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper REPS run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
+        source: "ours, a speed path (outside the config hash): the L-BFGS fit's closed-form passes in row blocks of 2,048 that stay in cache (policylab/fast/lbfgs_passes.py), equal to the whole-batch passes to float rounding (tests/unit/test_lbfgs_passes.py), ~1.25x faster a loss-and-gradient pass at 50,000 rows on one core (benchmarks/paper_costs.py, docs/bench.md); chosen before any paper REPS run, so every run of the column takes it. rllab 450f0f7 ran these fits in Theano's default float64 on CPU (no floatX in its CPU Docker image; float32 only in gpu_Dockerfile): ours stay float32, as every policylab policy"
   trpo:
     kind: batch
     options:
