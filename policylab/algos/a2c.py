@@ -64,8 +64,11 @@ class Config(BaseConfig):
     """Ray rollout workers sharing the num_envs copies (0: sample in this process)."""
     num_steps: int = 5
     """Steps per copy per update (the n of n-step returns)."""
-    gamma: float = 0.99
-    """Discount factor γ."""
+    gamma: float = 0.98
+    """Discount factor γ. 0.98 is RL-Zoo's tuned CartPole-v1 γ (its PPO entry; SB3's A2C default
+    is 0.99): with 0.99 training swings between ≈ 500 and ≈ 100 for long stretches and seed 4
+    ended at 167.9 after 200k steps; 0.98 halves the value scale and all of seeds 0–4 end at 500
+    (docs/defaults.md). Set 0.99 for SB3's A2C option for option, or for long-horizon tasks."""
     gae_lambda: float = 1.0
     """GAE λ: 1 gives A3C's n-step advantage, 0 the one-step TD error."""
     baseline: str = "value"

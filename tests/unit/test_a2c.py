@@ -115,7 +115,7 @@ def test_optimizer_defaults_follow_baselines() -> None:
 
 def test_defaults() -> None:
     cfg = Config()
-    assert (cfg.num_envs, cfg.num_steps, cfg.gamma, cfg.gae_lambda) == (8, 5, 0.99, 1.0)
+    assert (cfg.num_envs, cfg.num_steps, cfg.gamma, cfg.gae_lambda) == (8, 5, 0.98, 1.0)
     assert (cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm, cfg.norm_adv) == (0.5, 0.0, 0.5, False)
 
 
