@@ -210,6 +210,16 @@ class Run:
         self._episodes_ret.extend(np.asarray(returns, dtype=float).tolist())
         self._episodes_len.extend(np.asarray(lengths, dtype=int).tolist())
 
+    def take_episodes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The returns and lengths of the episodes ended so far this iteration, removed from its
+        record: an algorithm that reports other episodes in their place (DDPG's
+        ``report='evaluation'``) adds those with :meth:`add_episodes` before :meth:`log`."""
+        rets = np.asarray(self._episodes_ret, dtype=float)
+        lens = np.asarray(self._episodes_len, dtype=int)
+        self._episodes_ret.clear()
+        self._episodes_len.clear()
+        return rets, lens
+
     def note(self, message: str) -> None:
         """Record an event (e.g. a lost worker): warned, and a line in ``run_dir/events.log``."""
         line = f"iteration {self.iteration}, timesteps {self.timesteps}: {message}"

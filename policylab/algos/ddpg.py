@@ -18,20 +18,30 @@ Speed: ``update='auto'`` runs the same update with its backward written out
 the autograd update, ``tests/unit/test_ddpg_fast.py``); ``'numpy'`` the same passes in NumPy
 (OpenBLAS: ~3× faster products than MKL's reproducible branch at batch 32; equal to float
 rounding); ``'autograd'`` runs the definition below.
+
+Reporting: by default an iteration reports the episodes the noisy behaviour policy ended in it.
+``report='evaluation'`` reports what rllab's DDPG logs as ``AverageReturn`` (its
+``evaluate()``, after each epoch once the pool holds ``min_pool_size``): whole episodes of μ(s)
+alone on a separate copy of the env, in a fixed order, each kept while the lengths before it sum
+to less than ``eval_samples`` (:func:`evaluate_actor`). The evaluation draws on no training RNG,
+so training is the same bit for bit in both modes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import Tensor
 
 from policylab.config import BaseConfig, in_range, non_negative, one_of, positive
 from policylab.data.replay import ReplayBatch, ReplayBuffer
+from policylab.envs import VecEnv, make_vec
 from policylab.envs.spaces import obs_dim
+from policylab.errors import ConfigError
 from policylab.explore import OUNoise, make_noise
 from policylab.fast.ddpg import Step, choose_step
 from policylab.nn.qnets import (
@@ -51,7 +61,7 @@ if TYPE_CHECKING:
 
 @dataclass
 class Config(BaseConfig):
-    speed_options: ClassVar[frozenset[str]] = frozenset({"update"})
+    speed_options: ClassVar[frozenset[str]] = frozenset({"update", "eval_envs"})
     total_timesteps: int = 20_000
     """Environment steps to train for, summed over all environment copies."""
     learning_rate: float = 1e-3
@@ -101,6 +111,19 @@ class Config(BaseConfig):
     warmup: str = "uniform"
     """Actions while the replay fills (the first ``learning_starts`` steps): 'uniform' random
     actions, or 'policy': μ(s) plus the exploration noise, as rllab's DDPG fills its pool."""
+    report: str = "training"
+    """What each logged iteration's returns are: 'training' (the episodes the noisy behaviour
+    policy ended during it) or 'evaluation' (rllab's DDPG ``evaluate()``: once learning has
+    started, whole episodes of μ(s) without noise on a separate env copy, kept in order while
+    the lengths before each sum to less than ``eval_samples``; before that, no episodes)."""
+    eval_samples: int = 10_000
+    """report='evaluation': env steps the evaluation episodes must reach in total (rllab's
+    ``eval_samples``); the evaluation costs about this many extra env steps an iteration."""
+    eval_envs: int = 10
+    """report='evaluation': env copies the evaluation steps in lockstep. Episode j of an
+    evaluation is seeded alike whatever their number, so the episodes are the same up to the
+    float rounding of a batched forward pass; a speed setting, not part of a benchmark run's
+    identity."""
     update: str = "auto"
     """How a gradient step is computed: 'auto' (policylab.fast.ddpg's written-out backward in
     torch where the networks allow it, else autograd; bit for bit the autograd update),
@@ -112,7 +135,7 @@ class Config(BaseConfig):
         super().validate()
         positive(self, "learning_rate", "reward_scale", "ou_theta", "ou_dt", "num_envs",
                  "buffer_size", "batch_size", "train_frequency", "gradient_steps", "n_step",
-                 "log_interval")
+                 "log_interval", "eval_samples", "eval_envs")
         non_negative(self, "learning_starts", "exploration_noise")
         in_range(self, "gamma", 0.0, 1.0)
         in_range(self, "tau", 0.0, 1.0, lo_open=True)
@@ -120,6 +143,7 @@ class Config(BaseConfig):
         one_of(self, "update", ("auto", "autograd", "numpy"))
         one_of(self, "init", ("torch", "rllab"))
         one_of(self, "warmup", ("uniform", "policy"))
+        one_of(self, "report", ("training", "evaluation"))
         for name in ("actor_learning_rate", "critic_learning_rate"):
             if getattr(self, name) is not None:
                 positive(self, name)
@@ -171,17 +195,97 @@ def update(cfg: Config, nets: tuple, opt: torch.optim.Optimizer, replay: ReplayB
     return total
 
 
+# ----------------------------------------------------------------------------- evaluation
+_EVAL_STREAM = 0x6576616C  # "eval": the evaluation's own seed stream, apart from training's
+
+
+def evaluation_seed(seed: int, iteration: int) -> int:
+    """The seed of the first episode of the evaluation that ends iteration ``iteration`` (from
+    1) of a run seeded ``seed``; its episode j is seeded this + j."""
+    ss = np.random.SeedSequence([int(seed), _EVAL_STREAM, int(iteration)])
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+def until_total(lengths: Any, total: int) -> int:
+    """How many of the episodes of ``lengths`` (in order) rllab's sampler keeps: each while the
+    lengths before it sum to less than ``total`` (so the kept ones sum to at least ``total``
+    where there are enough)."""
+    before = np.concatenate([[0], np.cumsum(np.asarray(lengths, dtype=np.int64))[:-1]])
+    return int(np.count_nonzero(before < total)) if len(lengths) else 0
+
+
+def evaluate_actor(actor: DeterministicActor, venv: VecEnv, first_seed: int, eval_samples: int,
+                   normalize: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths of whole episodes of μ(s) (no noise), episode j seeded
+    ``first_seed + j``, kept as :func:`until_total` says. The ``venv``'s N copies run episodes
+    j = rN … rN + N − 1 in lockstep (a reset with seed ``first_seed + rN`` seeds copy i with
+    ``first_seed + rN + i``), round after round until the kept episodes are known; a copy's
+    later episodes in a round are not counted. ``normalize``: maps raw observations to the
+    actor's input (the run's frozen statistics), or None."""
+    n = venv.num_envs
+    rets: list[float] = []
+    lens: list[int] = []
+    total = 0
+    while total < eval_samples:  # the next episode is kept: run another round
+        obs = venv.reset(seed=first_seed + len(rets))
+        ret = np.zeros(n)
+        length = np.zeros(n, dtype=np.int64)
+        done = np.zeros(n, dtype=bool)
+        while True:
+            x = obs if normalize is None else normalize(obs)
+            act = actor.act(torch.as_tensor(x, dtype=torch.float32)).numpy()
+            tr = venv.step(act)
+            obs = tr.obs
+            ended = (tr.episode_length > 0) & ~done
+            if not ended.any():
+                continue
+            ret[ended] = tr.episode_return[ended]
+            length[ended] = tr.episode_length[ended]
+            done |= ended
+            acc = total  # known: every episode still needed has ended
+            for i in range(n):
+                if acc >= eval_samples or not done[i]:
+                    break
+                acc += int(length[i])
+            if acc >= eval_samples or done.all():
+                break
+        for i in range(n):
+            if total >= eval_samples:
+                break
+            rets.append(float(ret[i]))
+            lens.append(int(length[i]))
+            total += int(length[i])
+    return np.asarray(rets, dtype=float), np.asarray(lens, dtype=np.int64)
+
+
+def _evaluation_env(cfg: Config, run: Run) -> VecEnv:
+    """A separate copy of the run's env, built as the run builds its own (the same id or
+    factory, so the same time limit)."""
+    spec = run.env_spec
+    if isinstance(spec, (VecEnv, gym.Env)) or not (isinstance(spec, str) or callable(spec)):
+        raise ConfigError(
+            "report='evaluation' needs an environment id or a zero-argument factory to build a "
+            "separate evaluation copy from, not an environment instance; pass the id or a "
+            "factory, or use report='training'.")
+    return make_vec(spec, num_envs=cfg.eval_envs, rescale_actions=True)
+
+
 def build_policy(cfg: Config, observation_space, action_space) -> DeterministicActor:
     return DeterministicActor(obs_dim(observation_space), int(np.prod(action_space.shape)),
                               cfg.hidden, cfg.activation)
 
 
 def train(cfg: Config, run: Run) -> DeterministicActor:
-    with flush_denormal():  # see policylab.nn.qnets.flush_denormal
-        return _train(cfg, run)
+    eval_env = _evaluation_env(cfg, run) if cfg.report == "evaluation" else None
+    try:
+        with flush_denormal():  # see policylab.nn.qnets.flush_denormal
+            return _train(cfg, run, eval_env)
+    finally:
+        if eval_env is not None:
+            eval_env.close()
 
 
-def _train(cfg: Config, run: Run) -> DeterministicActor:
+def _train(cfg: Config, run: Run, eval_env: VecEnv | None = None) -> DeterministicActor:
     o_dim, a_dim = obs_dim(run.observation_space), int(np.prod(run.action_space.shape))
     actor = build_policy(cfg, run.observation_space, run.action_space)
     actor_target = build_policy(cfg, run.observation_space, run.action_space)
@@ -236,6 +340,16 @@ def _train(cfg: Config, run: Run) -> DeterministicActor:
             if run.done:
                 break
         stats = dict(zip(STATS, (total / n).tolist())) if n else dict.fromkeys(STATS, np.nan)
+        if eval_env is not None:  # report='evaluation': rllab's evaluate() in their place
+            train_rets, _ = run.take_episodes()
+            stats["train_return_mean"] = train_rets.mean() if len(train_rets) else np.nan
+            if run.timesteps >= cfg.learning_starts:
+                norm = run.normalizer
+                rets, lens = evaluate_actor(
+                    actor, eval_env, evaluation_seed(run.seed, run.iteration + 1),
+                    cfg.eval_samples,
+                    norm.normalize_obs if norm is not None and norm.norm_obs else None)
+                run.add_episodes(rets, lens)
         run.log(**stats, replay_size=len(replay))
     return actor
 

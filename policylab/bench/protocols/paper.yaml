@@ -190,6 +190,9 @@ algorithms:
       warmup:
         value: policy
         source: "rllab 450f0f7 algos/ddpg.py train(): every step acts with es.get_action (the OU-noised policy) and trains once pool.size >= min_pool_size; policylab's default fills the first learning_starts steps with uniform random actions"
+      report:
+        value: evaluation
+        source: "rllab 450f0f7 algos/ddpg.py evaluate(), whose AverageReturn the paper reports: after each epoch, once the pool holds min_pool_size, whole paths of the policy without exploration noise (parallel_sampler.sample_paths, max_samples=eval_samples=10,000) until their lengths reach 10,000 steps; AverageReturn is their mean undiscounted return. policylab's default reports the noisy training episodes"
       update:
         value: numpy
         source: "ours, a speed path (outside the config hash): the update's passes through NumPy's pinned OpenBLAS, 2.3x the env steps/s of the torch update under MKL's reproducible branch (benchmarks/ddpg_update.py), equal to the autograd update to float rounding (tests/unit/test_ddpg_fast.py) and clearing the same slow learning test; chosen before any paper DDPG run, so every run of the column takes it"

@@ -65,6 +65,7 @@ algorithms:
       update: {value: auto, source: "ours: the committed quick store's DDPG runs ran the torch update (auto is it, bit for bit); the paper protocol's NumPy path would reproduce them only to float rounding"}
       init: {value: torch, source: "ours: the committed quick store's DDPG runs started from nn.Linear's initialisation, before the paper protocol took rllab 450f0f7's; kept so it resumes"}
       warmup: {value: uniform, source: "ours: the committed quick store's DDPG runs filled the replay with uniform random actions, before the paper protocol took rllab 450f0f7's noisy-policy fill; kept so it resumes"}
+      report: {value: training, source: "ours: the committed quick store's DDPG runs reported their training episodes, before the paper protocol took rllab 450f0f7's noise-free evaluation; kept so it resumes"}
   cem:
     kind: blackbox
     iteration: {value: population, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran with one population an iteration before the paper protocol took rllab's batch_size criterion; kept so it resumes"}
