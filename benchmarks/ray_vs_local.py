@@ -2,6 +2,7 @@
 
     python benchmarks/ray_vs_local.py [--workers 2] [--seeds 0-3] [--iterations 6]
     python benchmarks/ray_vs_local.py --iterations 0     # the quick protocol's own iterations
+    python benchmarks/ray_vs_local.py --plain-ray        # also Ray through ray.init, two ways
 
 The quick protocol's REINFORCE and Random on CartPole-v1 (8 runs of 6 iterations by default),
 each backend on a fresh store with ``--workers`` workers, through :func:`run_sweep` as
@@ -9,10 +10,16 @@ each backend on a fresh store with ``--workers`` workers, through :func:`run_swe
 starting the backend (forking the pool; starting Ray) and shutting it down. The local pool runs
 first, since it forks only while the driver has no other thread.
 
-Prints each backend's wall time split into start / runs / shutdown, the ratio, the CPU seconds
-of every process the backend started (sampled just before its shutdown: Ray's own daemons and
-the workers, whose CPU includes their imports), the runs' own summed train time, and checks
-that both gave the same per-run numbers.
+Prints each backend's wall time split into start / runs / shutdown and its ratio to the local
+pool's; the CPU seconds of the driver and of every process the backend started (sampled just
+before its shutdown: Ray's own daemons and the workers, whose CPU includes their imports) and
+their ratio, the steadier one on a shared machine, where the wall time also measures the other
+jobs (each sweep's 1-min load average is printed with it); the runs' own summed train time; and
+checks that all gave the same per-run numbers. ``--plain-ray`` adds two sweeps on a local Ray
+started through ``ray.init`` (``benchmarks/ray_startup.py`` says how): ``ray init`` with the
+workers prestarted and preloading but all of Ray's daemons, ``ray plain`` as the backend started
+Ray before any start-up lever. Compare the ratios within one run of this script, and repeat it
+for their spread.
 """
 
 from __future__ import annotations
@@ -21,49 +28,19 @@ import argparse
 import os
 import tempfile
 import time
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
+
+from ray_startup import descendants_cpu, variant
 
 from policylab.bench import runner
 from policylab.bench.protocol import load_protocol
 from policylab.bench.store import Store
 
-_LABELS = (("gcs_server", "ray gcs_server"), ("raylet", "ray raylet"),
-           ("autoscaler/_private/monitor.py", "ray autoscaler monitor"),
-           ("dashboard/dashboard.py", "ray dashboard (API server)"),
-           ("log_monitor.py", "ray log monitor"), ("ray_process_reaper", "ray reaper"),
-           ("ray::DashboardAgent", "ray dashboard agent"),
-           ("ray::RuntimeEnvAgent", "ray runtime-env agent"), ("ray::", "workers"),
-           ("default_worker.py", "workers"), ("", "workers"))
 
-
-def _descendants_cpu() -> dict[str, float]:
-    """CPU seconds (user + system) of every live descendant of this process, by role."""
-    parent: dict[int, int] = {}
-    for p in os.listdir("/proc"):
-        if p.isdigit():
-            try:
-                stat = Path(f"/proc/{p}/stat").read_text()
-                parent[int(p)] = int(stat[stat.rindex(")") + 2:].split()[1])
-            except (OSError, ValueError):
-                pass
-    mine, frontier = set(), {os.getpid()}
-    while frontier:
-        frontier = {c for c, pp in parent.items() if pp in frontier} - mine
-        mine |= frontier
-    hz = os.sysconf("SC_CLK_TCK")
-    out: dict[str, float] = defaultdict(float)
-    for pid in mine:
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text()
-            cmd = Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
-        except OSError:
-            continue
-        f = stat[stat.rindex(")") + 2:].split()
-        label = next(lab for key, lab in _LABELS if key in cmd)
-        out[label] += (int(f[11]) + int(f[12])) / hz
-    return dict(out)
+def _own_cpu() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 def _numbers(st: Store) -> dict:
@@ -80,6 +57,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=6, help="0: the protocol's own")
     ap.add_argument("--algos", default="reinforce,random")
     ap.add_argument("--task", default="CartPole-v1")
+    ap.add_argument("--plain-ray", action="store_true",
+                    help="also Ray started through ray.init, with and without the levers")
     args = ap.parse_args()
     plan, _ = runner.plan_runs([args.task], args.algos.split(","),
                                runner.parse_seeds(args.seeds), load_protocol("quick"),
@@ -87,15 +66,17 @@ def main() -> None:
     split: dict[str, dict[str, float]] = {}
     cpu: dict[str, dict[str, float]] = {}
     real_make = runner.make_backend
+    current = [""]  # the label of the sweep under way
 
-    def make(name: str, *a: Any, **kw: Any) -> Any:  # time the start and the shutdown
+    def make(backend: str, *a: Any, **kw: Any) -> Any:  # time the start and the shutdown
+        name = current[0]
         t = time.perf_counter()
-        pool = real_make(name, *a, **kw)
+        pool = real_make(backend, *a, **kw)
         split[name] = {"start": time.perf_counter() - t}
         real_shutdown = pool.shutdown
 
         def shutdown() -> None:
-            cpu[name] = _descendants_cpu()
+            cpu[name] = descendants_cpu()
             t = time.perf_counter()
             real_shutdown()
             split[name]["shutdown"] = time.perf_counter() - t
@@ -107,29 +88,42 @@ def main() -> None:
     walls: dict[str, float] = {}
     numbers: dict[str, dict] = {}
     train: dict[str, float] = {}
+    driver: dict[str, float] = {}  # the driver's own CPU seconds in the sweep
+    load: dict[str, float] = {}  # the 1-min load average once the sweep ended
+    labels = ["local", "ray"] + (["ray init", "ray plain"] if args.plain_ray else [])
     with tempfile.TemporaryDirectory() as d:
-        for backend in ("local", "ray"):
-            with Store.create(Path(d) / f"{backend}.db") as st:
-                t = time.perf_counter()
-                res = runner.run_sweep(st, "s", plan, backend=backend, workers=args.workers)
-                walls[backend] = time.perf_counter() - t
-                assert res.done == len(plan), f"{backend}: {res.done} of {len(plan)} runs done"
-                numbers[backend] = _numbers(st)
-                train[backend] = sum(r.wall_time or 0.0 for r in st.runs())
+        for i, label in enumerate(labels):
+            current[0] = label
+            start = label.split()[1] if " " in label else "lean"
+            with Store.create(Path(d) / f"{i}.db") as st, variant(start):
+                t, c = time.perf_counter(), _own_cpu()
+                res = runner.run_sweep(st, "s", plan, backend=label.split()[0],
+                                       workers=args.workers)
+                walls[label] = time.perf_counter() - t
+                driver[label] = _own_cpu() - c
+                assert res.done == len(plan), f"{label}: {res.done} of {len(plan)} runs done"
+                numbers[label] = _numbers(st)
+                train[label] = sum(r.wall_time or 0.0 for r in st.runs())
+                load[label] = os.getloadavg()[0]
     print(f"{len(plan)} runs ({args.algos} on {args.task}, seeds {args.seeds}, "
-          f"{args.iterations or 'the protocol'} iterations), {args.workers} workers; "
-          f"load average {os.getloadavg()[0]:.1f}")
-    for b in ("local", "ray"):
+          f"{args.iterations or 'the protocol'} iterations), {args.workers} workers on "
+          f"{os.cpu_count()} cores")
+    for b in labels:
         s = split[b]
         runs = walls[b] - s["start"] - s["shutdown"]
-        print(f"{b:5s} {walls[b]:6.2f} s = start {s['start']:5.2f} + runs {runs:5.2f} + shutdown "
-              f"{s['shutdown']:5.2f}   (runs' own train time, summed: {train[b]:5.2f} s)")
-    print(f"ratio ray / local: {walls['ray'] / walls['local']:.2f}")
-    for b in ("local", "ray"):
-        total = sum(cpu[b].values())
+        print(f"{b:9s} {walls[b]:6.2f} s = start {s['start']:5.2f} + runs {runs:5.2f} + shutdown "
+              f"{s['shutdown']:5.2f}   (runs' own train time, summed: {train[b]:5.2f} s; "
+              f"load {load[b]:.1f})")
+    print("ratio to local: " + ", ".join(f"{b} {walls[b] / walls['local']:.2f}"
+                                         for b in labels[1:]))
+    total = {b: driver[b] + sum(cpu[b].values()) for b in labels}
+    for b in labels:
         parts = ", ".join(f"{k} {v:.2f}" for k, v in sorted(cpu[b].items(), key=lambda kv: -kv[1]))
-        print(f"CPU s of the processes {b} started: {total:5.2f} ({parts})")
-    same = numbers["local"] == numbers["ray"]
+        print(f"CPU s of {b}: {total[b]:5.2f} = driver {driver[b]:.2f} + the processes it started "
+              f"{total[b] - driver[b]:.2f} ({parts})")
+    print("CPU ratio to local: " + ", ".join(f"{b} {total[b] / total['local']:.2f}"
+                                             for b in labels[1:]))
+    same = all(numbers[b] == numbers["local"] for b in labels)
     print(f"same per-run numbers: {same}")
     if not same:
         raise SystemExit("the backends gave different per-run numbers")

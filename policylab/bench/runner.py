@@ -484,10 +484,11 @@ class RayBackend:
     :attr:`PROBE_MISSES` failures in a row the sweep stops with :class:`ClusterLost`, rather than
     wait for Ray to end the driver process after a minute without its head.
 
-    A local Ray (no ``address``) starts its workers with the raylet and has them import
-    :attr:`PRELOAD` before their first task, while the driver is still connecting; a joined
-    cluster is used as its owner configured it. ``timings`` holds the seconds of the start and
-    of the shutdown (``benchmarks/ray_vs_local.py``).
+    A local Ray (no ``address``) is a lean one-node head (:func:`_start_local_ray`: none of the
+    daemons that only serve a dashboard, log streaming or autoscaling), whose workers start with
+    the raylet and import :attr:`PRELOAD` before their first task, while the driver is still
+    connecting; a joined cluster is used as its owner configured it. ``timings`` holds the
+    seconds of the start and of the shutdown (``benchmarks/ray_vs_local.py``).
     """
 
     name = "ray"
@@ -507,6 +508,7 @@ class RayBackend:
         self._ray = ray
         self._started = False
         self._lost = False
+        self._node: Any = None  # the lean head this backend started, if it did
         self.timings: dict[str, float] = {}
         t0 = time.perf_counter()
         if not ray.is_initialized():
@@ -520,14 +522,8 @@ class RayBackend:
                         "start it first (`ray start --head` on the head node, see "
                         "docs/cluster.md) or drop --ray-address to start a local Ray.") from None
             else:
-                # prestarted workers preload the runs' imports while ray.init still waits for
-                # the raylet and connects (Ray would otherwise start them once the driver has
-                # connected, and each would import torch at its first run)
-                ray.init(num_cpus=int(workers or os.cpu_count() or 1), num_gpus=0,
-                         object_store_memory=int(object_store_memory), include_dashboard=False,
-                         log_to_driver=False,
-                         _system_config={"enable_worker_prestart": True,
-                                         "preload_python_modules": list(self.PRELOAD)})
+                self._node = _start_local_ray(ray, int(workers or os.cpu_count() or 1),
+                                              int(object_store_memory), list(self.PRELOAD))
             self._started = True
             self.timings["start"] = time.perf_counter() - t0
         self._gcs = _host_port(ray.get_runtime_context().gcs_address)
@@ -604,9 +600,82 @@ class RayBackend:
         self._refs = {}
         if self._started:
             t0 = time.perf_counter()
-            _stop_autoscaler_monitor(self._ray)
-            self._ray.shutdown()
+            if self._node is not None:
+                _stop_local_ray(self._node, self._ray)
+            else:
+                _stop_autoscaler_monitor(self._ray)
+                self._ray.shutdown()
             self.timings["shutdown"] = time.perf_counter() - t0
+
+
+def _start_local_ray(ray: Any, cpus: int, object_store_memory: int,
+                     preload: list[str]) -> Any:
+    """Start a one-node Ray for this driver and connect to it; return the head's
+    ``ray._private.node.Node`` (None when it fell back to a plain ``ray.init``).
+
+    ``ray.init`` starts, besides the GCS, the raylet and its two agents, three Python daemons
+    this backend has no use for: the autoscaler monitor (one node, nothing to scale), the log
+    monitor (it streams worker output to the driver, which ``log_to_driver=False`` drops) and
+    the dashboard's API server (``include_dashboard=False`` still starts it for usage stats, and
+    ``ray.init`` waits for it to register before it starts the raylet): ~2 CPU-s of imports
+    in all, and a wait on the start's critical path. The head started here (Ray's own ``Node``,
+    as ``ray.init`` builds it) leaves the three out. Its workers are prestarted with the raylet and
+    import ``preload`` before accepting work, while the driver is still connecting (Ray would
+    otherwise start them once the driver has connected, and each would import torch at its
+    first run), and at the driver's niceness. ``Node`` is Ray's private API: if it does not take
+    these arguments, the start falls back to ``ray.init`` with the same settings, the three
+    daemons included.
+    """
+    import atexit
+    import logging
+
+    # worker_niceness 0: the workers run at the driver's priority, as the local pool's do (Ray
+    # renices its workers to 15 by default: on a shared machine every other job came first)
+    system_config = {"enable_worker_prestart": True, "preload_python_modules": list(preload),
+                     "worker_niceness": 0}
+    try:
+        from ray._private.node import Node
+        from ray._private.parameter import RayParams
+
+        class _LeanHead(Node):  # type: ignore[misc,valid-type]
+            def start_api_server(self, *args: Any, **kwargs: Any) -> None:
+                return None  # the dashboard's API server: not started
+
+        params = RayParams(num_cpus=cpus, num_gpus=0, object_store_memory=object_store_memory,
+                           include_dashboard=False, no_monitor=True, include_log_monitor=False,
+                           _system_config=system_config)
+        node = _LeanHead(params, head=True, shutdown_at_exit=False, spawn_reaper=True,
+                         ray_init_cluster=True)
+    except (ImportError, AttributeError, TypeError):  # another Ray's private API
+        ray.init(num_cpus=cpus, num_gpus=0, object_store_memory=object_store_memory,
+                 include_dashboard=False, log_to_driver=False, _system_config=system_config)
+        return None
+    atexit.register(_stop_local_ray, node, ray)  # a driver leaving without shutdown()
+    try:  # WARNING: Ray's INFO line would call this head an "existing Ray cluster"
+        ray.init(address=node.address, log_to_driver=False, logging_level=logging.WARNING)
+    except BaseException:
+        _stop_local_ray(node, ray)
+        raise
+    return node
+
+
+def _stop_local_ray(node: Any, ray: Any) -> None:
+    """Disconnect from the head :func:`_start_local_ray` started (``ray.shutdown`` only
+    disconnects from a head it did not start) and stop every process of it; calling it again
+    does nothing."""
+    import atexit
+
+    atexit.unregister(_stop_local_ray)
+    if getattr(node, "_policylab_stopped", False):
+        return
+    node._policylab_stopped = True
+    if ray.is_initialized():
+        ray.shutdown()
+    try:
+        node.destroy_external_storage()  # objects spilled to disk, if any
+    except Exception:  # noqa: BLE001 - best effort, as in ray.shutdown
+        pass
+    node.kill_all_processes(check_alive=False, allow_graceful=True)
 
 
 def _stop_autoscaler_monitor(ray: Any) -> None:

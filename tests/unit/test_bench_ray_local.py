@@ -1,6 +1,8 @@
-"""The Ray backend starting a local Ray of its own (no --ray-address): its workers have the
-runs' imports preloaded before their first task, the sweep gives the local pool's numbers, and
-its shutdown leaves none of the processes it started behind."""
+"""The Ray backend starting a local Ray of its own (no --ray-address): a lean head without the
+autoscaler monitor, the log monitor and the dashboard's API server (or, where Ray's private
+``Node`` API differs, ``ray.init`` with them), workers with the runs' imports preloaded before
+their first task, the local pool's numbers, and a shutdown that leaves none of the processes it
+started behind. The workers run at the driver's niceness."""
 
 from __future__ import annotations
 
@@ -33,6 +35,17 @@ algorithms:
     options:
       hidden: {value: [16], source: test}
 """
+
+
+# command-line fragments of the daemons the lean head leaves out
+SPARED = ("autoscaler/_private/monitor.py", "_private/log_monitor.py", "dashboard/dashboard.py")
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")
+    except OSError:
+        return ""
 
 
 def _descendants() -> set[int]:
@@ -75,8 +88,20 @@ def test_own_local_ray_preloads_matches_local_and_cleans_up(tmp_path, monkeypatc
         probe = ray.remote(num_cpus=1)(preloaded)
         names = list(runner.RayBackend.PRELOAD)
         assert ray.get([probe.remote(names), probe.remote(names)]) == [names] * 2
+
+        def niceness() -> int:
+            import os
+
+            return os.nice(0)
+
+        # at the driver's priority, as the local pool's workers (Ray's default renices to 15)
+        assert ray.get(ray.remote(num_cpus=1)(niceness).remote()) == os.nice(0)
         started = _descendants() - before
         assert started, "the local Ray started no process"
+        assert pool._node is not None, "the lean head fell back to ray.init"
+        cmds = [_cmdline(p) for p in started]
+        assert any("raylet/raylet" in c for c in cmds) and any("gcs_server" in c for c in cmds)
+        assert not [c for c in cmds if any(k in c for k in SPARED)], "a spared daemon runs"
     except BaseException:
         pool.shutdown()
         raise
@@ -87,4 +112,40 @@ def test_own_local_ray_preloads_matches_local_and_cleans_up(tmp_path, monkeypatc
                                           for i in st.iterations(r.id)]) for r in st.runs()}
     assert got == ref
     assert not ray.is_initialized() and "shutdown" in pool.timings
+    assert not (started & _descendants()), "processes of the local Ray outlived its shutdown"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_own_local_ray_falls_back_to_ray_init(monkeypatch):
+    """Where Ray's private ``Node`` API does not take the lean head's arguments, the backend
+    starts Ray through ``ray.init`` (all of its daemons), its workers still preloaded, and still
+    stops every process it started."""
+    if ray.is_initialized():
+        pytest.skip("another test module's Ray is still up")
+    import ray._private.parameter as parameter
+
+    real = parameter.RayParams
+
+    def other_ray(*args: object, **kwargs: object) -> object:  # a Ray without the option
+        if "no_monitor" in kwargs:
+            raise TypeError("__init__() got an unexpected keyword argument 'no_monitor'")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(parameter, "RayParams", other_ray)
+    before = _descendants()
+    pool = runner.RayBackend(2)
+    try:
+        assert pool._node is None and pool.slots == 2
+        started = _descendants() - before
+        assert any("autoscaler/_private/monitor.py" in _cmdline(p) for p in started)
+
+        def has(name: str) -> bool:
+            import sys
+
+            return name in sys.modules
+
+        assert ray.get(ray.remote(num_cpus=1)(has).remote("torch._dynamo"))
+    finally:
+        pool.shutdown()
+    assert not ray.is_initialized()
     assert not (started & _descendants()), "processes of the local Ray outlived its shutdown"
