@@ -89,6 +89,10 @@ class Config(trpo.Config):
     iterations of 8 copies for the same samples, and both Q-Prop and TRPO reach −300 sooner)."""
     gamma: float = 0.9
     """Discount factor γ (Pendulum's: with 0.99 the 100k default solved 2 of 5 seeds)."""
+    gae_lambda: float = 0.95
+    """GAE λ. 0.95: SB3's TRPO default, which RL-Zoo's tuned Pendulum-v1 TRPO keeps (with γ 0.9;
+    its PPO entry uses 0.95 too). TRPO's 0.97 (Schulman et al. 2016) left seeds 0 and 4 at −284.3
+    and −492.4 after the 100k steps; 0.95 solves all of seeds 0–4 (docs/defaults.md)."""
     eta: str = "optimal"
     """η of the control variate: 'fixed' (eta_value), 'conservative', 'aggressive' or
     'optimal' (the batch's Cov(Â, Ā) / Var(Ā) clipped to [0, 1]). The per-sample

@@ -1,6 +1,8 @@
-"""Q-Prop with nothing but its defaults reaches −300 on Pendulum-v1 (slow): fixed seed, step
-budget, 20-episode deterministic evaluations. The five-seed picture and the comparison with
-TRPO are ``benchmarks/defaults.py`` and ``benchmarks/qprop_vs_trpo.py`` (docs/algos/qprop.md)."""
+"""Q-Prop with nothing but its defaults reaches −300 on Pendulum-v1 within its default budget
+(slow): fixed seed, 20-episode deterministic evaluations every 5 iterations, stopped at the first
+≥ −300 (seed 1: 50k steps with GAE λ 0.95; 28k with the earlier 0.97, which left seeds 0 and 4
+unsolved at 100k). The five-seed picture and the comparison with TRPO are
+``benchmarks/defaults.py`` and ``benchmarks/qprop_vs_trpo.py`` (docs/algos/qprop.md)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import policylab as pl
 pytestmark = pytest.mark.slow
 
 
-def test_qprop_defaults_reach_minus_300_on_pendulum_within_40k_steps():
+def test_qprop_defaults_reach_minus_300_on_pendulum_within_their_budget():
     best = {"mean": -float("inf"), "steps": None}
 
     def cb(run):
@@ -23,5 +25,5 @@ def test_qprop_defaults_reach_minus_300_on_pendulum_within_40k_steps():
                 return False
         return True
 
-    pl.train("qprop", "Pendulum-v1", total_timesteps=40_000, seed=1, num_threads=1, callback=cb)
+    pl.train("qprop", "Pendulum-v1", seed=1, num_threads=1, callback=cb)  # 100k
     assert best["mean"] >= -300, best

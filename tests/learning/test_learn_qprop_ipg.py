@@ -50,8 +50,8 @@ def test_ipg_reaches_minus_300_in_fewer_episodes_than_trpo():
     # once it has spent more episodes than IPG needed without reaching −300
     for num_steps in (125, 250):
         trpo = _episodes_to("trpo", 60_000, max_episodes=ipg["episodes"], gamma=0.9,
-                            normalize_obs=True, normalize_reward=True, num_envs=4,
-                            num_steps=num_steps)
+                            gae_lambda=0.95, normalize_obs=True, normalize_reward=True,
+                            num_envs=4, num_steps=num_steps)
         assert trpo["episodes"] is None or trpo["episodes"] > ipg["episodes"], (
             f"TRPO 4x{num_steps} reached -300 in {trpo['episodes']} episodes, IPG in "
             f"{ipg['episodes']}")
