@@ -30,7 +30,8 @@ import torch
 DQN_ZOO = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
                gamma=0.99, target_network_frequency=10, train_frequency=256,
                gradient_steps=128, exploration_fraction=0.16, start_e=1.0, end_e=0.04,
-               hidden=(256, 256), n_step=1, anneal_lr=False)  # SB3's one-step, constant lr
+               hidden=(256, 256), n_step=1, anneal_lr=False,
+               double=False)  # SB3's one-step DQN targets, constant lr
 SAC_SB3 = dict(learning_rate=1e-3, hidden=(256, 256), batch_size=256, buffer_size=1_000_000,
                learning_starts=100, tau=0.005, gamma=0.99)
 

@@ -82,8 +82,11 @@ class Config(BaseConfig):
     """Gradient steps per round."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
-    double: bool = False
-    """Double DQN: the online network picks a', the target network evaluates it."""
+    double: bool = True
+    """Double DQN (van Hasselt et al. 2016; with n-step returns two of Rainbow's parts, Hessel et
+    al. 2018): the online network picks a', the target network evaluates it. Default on since
+    the pinned numerics (docs/reproducibility.md): with max over θ⁻ the final CartPole policy
+    failed seed 1 (339.9); with Double DQN seeds 0–4 all end at 500 (docs/defaults.md)."""
     dueling: bool = False
     """Dueling head Q = V + A − mean A."""
     n_step: int = 3
@@ -112,8 +115,9 @@ class Config(BaseConfig):
     log_interval: int = 1_000
     """Env steps per logged iteration (checkpoints land on these boundaries)."""
     compile: bool = False
-    """torch.compile the train step, 8 gradient steps per call (~30% faster steps; ~30 s to
-    compile the first time, ~5 s from PyTorch's cache: it pays off only for long runs)."""
+    """torch.compile the train step, 8 gradient steps per call with double=False (~30% faster
+    steps; ~30 s to compile the first time, ~5 s from PyTorch's cache: it pays off only for long
+    runs); Double DQN's targets need the online network of every step, so one step per call."""
 
     def validate(self) -> None:
         super().validate()

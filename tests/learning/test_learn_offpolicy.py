@@ -11,8 +11,9 @@ pytestmark = pytest.mark.slow
 
 
 def test_dqn_reaches_475_on_cartpole_within_50k_steps():
-    """DQN (RL-Zoo settings = its defaults) reaches a 20-episode mean ≥ 475 by 50k steps;
-    evaluated every 5k steps, training stops once reached (DQN is known to oscillate after)."""
+    """DQN (its defaults: RL-Zoo's settings, 3-step Double DQN targets) reaches a 20-episode
+    mean ≥ 475 by 50k steps; evaluated every 5k steps, training stops once reached (DQN is known
+    to oscillate after)."""
     best = {"mean": -1.0}
 
     def every_5k(run):
@@ -53,7 +54,8 @@ def test_compiled_dqn_round_follows_the_eager_one():
     steps; the bulk agrees to 1e-5)."""
     import torch
 
-    kw = dict(total_timesteps=1_100, seed=0, num_threads=1)  # one round, at step 1024
+    # one round, at step 1024; plain DQN (Double DQN's targets keep one step per call)
+    kw = dict(total_timesteps=1_100, seed=0, num_threads=1, double=False)
     eager = pl.train("dqn", "CartPole-v1", compile=False, **kw).policy.state_dict()
     comp = pl.train("dqn", "CartPole-v1", compile=True, **kw).policy.state_dict()
     for k in eager:
