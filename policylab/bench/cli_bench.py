@@ -315,6 +315,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 def _tasks(s: dict[str, Any]) -> list[Any]:
     from policylab.bench.protocol import _env_limit
     from policylab.bench.suites import suite, task_info
+    from policylab.envs.options import split_options
 
     tasks = list(suite(s["suite"])) if s["suite"] else []
     if s["tasks"]:
@@ -325,8 +326,8 @@ def _tasks(s: dict[str, Any]) -> list[Any]:
                                   "run any Gymnasium id.")
         tasks = [t for t in tasks if t.id in s["tasks"]] if tasks else [
             task_info(t) for t in s["tasks"]]
-    for t in tasks:
-        _env_limit(t.id)  # an unknown id: one sentence before anything runs
+    for t in tasks:  # an unknown id: one sentence before anything runs (a variant: its base id)
+        _env_limit(split_options(t.id)[0])
     return tasks
 
 

@@ -219,6 +219,20 @@ def test_bad_input_one_sentence(tmp_path, capsys, args, needle):
     assert err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_task_variant_on_the_command_line_plans(tmp_path, capsys):
+    """An id with task options (``ID?key=value``) is checked by its registered base id and
+    planned as its own row, its options in the run's env id."""
+    store = tmp_path / "r.db"
+    acro = "rllab/AcrobotSwingUp-v0?max_torque=50.0"
+    rc = main(["bench", "--tasks", acro, "--algos", "trpo", "--seeds", "0-1",
+               "--protocol", "paper", "--store", str(store), "--dry-run"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert acro in out and "total: 2 runs (2 to run)" in out
+    plan = load_protocol("paper").run_config(acro, "basic", "trpo")
+    assert plan["env"] == acro  # given options win over the protocol's max_torque=3.0
+
+
 def test_bad_grid_key_and_bad_stores(tmp_path, capsys):
     grid = tmp_path / "grid.yaml"
     grid.write_text("trpo:\n  max_kll: [0.01, 0.1]\n")
