@@ -369,7 +369,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         runner.plan_runs([t.id for t in tasks if t.starred], algos, seeds[:1], protocol,
                          options=s["grid"], **plan_kw)
     if args.dry_run:
-        return _print_plan(args, s, plan, notes, protocol)
+        return _print_plan(args, s, plan, notes, protocol, tasks, algos, seeds)
     for n in notes:
         print(f"note: skipping {n}", file=sys.stderr)
     from policylab.bench.store import Store
@@ -405,17 +405,58 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
-                notes: list[str], protocol: Any) -> int:
-    from policylab.bench.store import Store, config_hash
+                notes: list[str], protocol: Any, tasks: list[Any], algos: list[str],
+                seeds: list[int]) -> int:
+    from policylab.bench import runner
+    from policylab.bench.store import Store
 
     speeds = _speeds(args.store)
-    done_keys: set[tuple[str, str, int, str]] = set()
-    if args.store and Path(args.store).is_file():
-        with Store.open(args.store) as st:
-            done_keys = {(r.task, r.algo, r.seed, config_hash(r.config))
-                         for r in st.runs(s["sweep"]) if r.status == "done"}
     workers = args.workers or os.cpu_count() or 1
+    chosen: dict[tuple[str, str], dict[str, Any]] = {}
+    stages: list[tuple[str, list[Any], str]] = []
+    plan_kw = dict(iterations=s["iterations"], batch_size=s["batch_size"])
+    if s["grid"]:  # the tuning stage runs first, on each group's starred tasks (runner.tune)
+        tune, _ = runner.plan_runs([t.id for t in tasks if t.starred], algos, seeds, protocol,
+                                   options=s["grid"], **plan_kw)
+        stages.append((f"{s['sweep']}:tune", tune, "every setting of the grid"))
+        if args.store and Path(args.store).is_file():
+            with Store.open(args.store) as st:
+                chosen = st.choices(s["sweep"])
+        if chosen:
+            plan, _ = runner.plan_runs([t.id for t in tasks], algos, seeds, protocol,
+                                       options=s["options"], choices=chosen, **plan_kw)
+    note = ("the stored tuned settings" if chosen else
+            "the setting tuning chooses; estimated at the protocol's values") if s["grid"] else ""
+    stages.append((s["sweep"], plan, note))
     print(f"plan: sweep {s['sweep']!r}, protocol {protocol.name} — {protocol.description}")
+    sums = [0.0, 0, 0, 0, 0]  # core-seconds, runs to run, steps to run, of unknown speed, runs
+    for sweep, runs, what in stages:
+        if len(stages) > 1:
+            print(f"stage: sweep {sweep!r} ({len(runs)} runs; {what})")
+        part = _plan_table(args.store, sweep, runs, speeds)
+        sums = [a + b for a, b in zip(sums, [*part, len(runs)])]
+    for n in notes:
+        print(f"  skipped: {n}")
+    total_t, todo_n, todo_steps, unknown, n_runs = sums
+    print(f"total: {n_runs} runs ({todo_n} to run), {todo_steps:,} env steps to run; "
+          f"estimated {_fmt_time(total_t)} of one core, {_fmt_time(total_t / workers)} on "
+          f"{workers} workers" + (f" (+ {unknown} runs of unknown speed)" if unknown else ""))
+    print("source: 'store' = the store's finished runs (wall time); 'speeds.yaml' = measured "
+          "on one core (benchmarks/paper_costs.py --write measures this machine); "
+          "'env-scaled' / 'other task' = another task's figure (see docs/bench.md)")
+    return 0
+
+
+def _plan_table(store_path: str | None, sweep: str, plan: list[Any],
+                speeds: Any) -> tuple[float, int, int, int]:
+    """Print one sweep's rows; (core-seconds, runs to run, steps to run, runs of unknown speed)."""
+    from policylab.bench.store import Store, config_hash
+
+    done_keys: set[tuple[str, str, int, str]] = set()
+    if store_path and Path(store_path).is_file():
+        with Store.open(store_path) as st:
+            done_keys = {(r.task, r.algo, r.seed, config_hash(r.config))
+                         for r in st.runs() if r.status == "done"}  # any sweep: reused
     cells: dict[tuple[str, str], list[Any]] = {}
     for r in plan:
         cells.setdefault((r.task, r.algo), []).append(r)
@@ -436,13 +477,5 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
         sps_s = f"{sps:9.0f}" if math.isfinite(sps) else "        ?"
         print(f"  {task:{w}s}  {algo:9s}  {len(runs):4d}  {len(todo):4d}  {runs[0].steps:9d}  "
               f"{sps_s}  {_fmt_time(per):>9s}  {source}")
-    for n in notes:
-        print(f"  skipped: {n}")
-    print(f"total: {len(plan)} runs ({todo_n} to run), {todo_steps:,} env steps to run; "
-          f"estimated {_fmt_time(total_t)} of one core, {_fmt_time(total_t / workers)} on "
-          f"{workers} workers" + (f" (+ {unknown} runs of unknown speed)" if unknown else ""))
-    print("source: 'store' = the store's finished runs (wall time); 'speeds.yaml' = measured "
-          "on one core (benchmarks/paper_costs.py --write measures this machine); "
-          "'env-scaled' / 'other task' = another task's figure (see docs/bench.md)")
-    return 0
+    return total_t, todo_n, todo_steps, unknown
 

@@ -3,8 +3,10 @@
 A **plan** is the list of runs (task × algorithm × option setting × seed), each with its full
 configuration from a protocol (:mod:`policylab.bench.protocol`). :func:`run_sweep` adds the plan
 to the store (idempotently: a run is keyed by sweep, task, algorithm, seed and config hash),
-re-queues runs a killed driver left ``running``, skips ``done`` ones, retries ``failed`` ones up
-to ``retries`` more attempts, and hands the rest to a backend:
+re-queues runs a killed driver left ``running``, skips ``done`` ones, copies a run that another
+sweep of the store already finished with the same config and seed (the tuning sweep's chosen
+setting on the starred tasks), retries ``failed`` ones up to ``retries`` more attempts, and hands
+the rest to a backend:
 
 - ``local``: a pool of worker processes (spawned once, one run at a time each, one torch/BLAS
   thread); a run that raises comes back as its error text; a worker that dies is replaced and
@@ -716,6 +718,8 @@ class SweepResult:
     done: int = 0
     failed: int = 0
     skipped: int = 0
+    reused: int = 0
+    """Runs (counted in ``skipped``) copied from an identical finished run of another sweep."""
     interrupted: bool = False
     wall_time: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)
@@ -757,6 +761,31 @@ class _Display:
             self._p = None
 
 
+def _finished_elsewhere(store: Store, sweep: str) -> dict[tuple[str, str, int, str], Any]:
+    """Done runs of the store's other sweeps by (task, algo, seed, recomputed config hash)."""
+    return {(r.task, r.algo, r.seed, config_hash(r.config)): r for r in store.runs()
+            if r.status == "done" and r.sweep != sweep}
+
+
+def _copy_run(store: Store, donor: Any, run_id: int, r: PlannedRun) -> None:
+    """Record ``donor``'s result (and copy its run directory) as run ``run_id``'s.
+
+    A tuning sweep's runs of the chosen setting on the starred tasks are the main sweep's runs
+    there, config for config; a run is a pure function of its config and seed, so copying it
+    is the same as running it again.
+    """
+    import shutil
+
+    store.record_result(run_id, metric=donor.metric, final_eval=donor.final_eval,
+                        steps=donor.steps, wall_time=donor.wall_time,
+                        iterations=store.iterations(donor.id), host=donor.host,
+                        versions=donor.versions, git_commit=donor.git_commit)
+    src = run_dir_for(store.path, donor.id, donor.task, donor.algo, donor.seed)
+    dst = run_dir_for(store.path, run_id, r.task, r.algo, r.seed)
+    if src.is_dir() and not dst.exists():
+        shutil.copytree(src, dst, ignore=shutil.ignore_patterns("worker.pid"))
+
+
 def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: str = "local",
               workers: int | None = None, retries: int = 2, ray_address: str | None = None,
               progress: bool = False, command: str | None = None,
@@ -792,14 +821,22 @@ def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[Plan
     records = {rec.id: rec for rec in store.runs(sweep)}
     queue: deque[int] = deque()
     res = SweepResult(sweep)
-    for run_id, _ in ids:
+    donors = _finished_elsewhere(store, sweep)
+    for run_id, r in ids:
         rec = records[run_id]
-        if rec.status == "done":
+        donor = donors.get((r.task, r.algo, r.seed, config_hash(r.config)))
+        if rec.status != "done" and donor is not None:
+            _copy_run(store, donor, run_id, r)
+            res.reused += 1
+        if rec.status == "done" or donor is not None:
             res.skipped += 1
         elif rec.status == "failed" and rec.attempts >= 1 + retries:
             res.skipped += 1
         else:
             queue.append(run_id)
+    if res.reused:
+        say(f"reused {res.reused} finished run(s) of other sweeps with the same task, "
+            "algorithm, seed and config (runs are deterministic: the same numbers)")
     attempts = {run_id: records[run_id].attempts for run_id in queue}
     commit = git_commit()
     steps_total = sum(by_id[i].steps for i in queue)

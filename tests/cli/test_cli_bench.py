@@ -233,6 +233,19 @@ def test_task_variant_on_the_command_line_plans(tmp_path, capsys):
     assert plan["env"] == acro  # given options win over the protocol's max_torque=3.0
 
 
+def test_dry_run_with_a_grid_plans_the_tuning_stage(tmp_path, capsys):
+    """--grid runs every setting on the starred tasks first; the plan counts those runs too."""
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("reinforce:\n  learning_rate: [0.001, 0.01]\n")
+    rc = main(["bench", "--suite", "basic", "--algos", "reinforce", "--grid", str(grid),
+               "--protocol", "paper", "--store", str(tmp_path / "r.db"), "--dry-run"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    # 2 settings x 2 starred tasks x 5 seeds, then the 5 tasks x 5 seeds with the choice
+    assert "stage: sweep 'basic-paper:tune' (20 runs" in out
+    assert "stage: sweep 'basic-paper' (25 runs" in out and "total: 45 runs (45 to run)" in out
+
+
 def test_bad_grid_key_and_bad_stores(tmp_path, capsys):
     grid = tmp_path / "grid.yaml"
     grid.write_text("trpo:\n  max_kll: [0.01, 0.1]\n")
@@ -328,8 +341,10 @@ def test_tuning_grid_on_starred_tasks_chooses_and_applies(tmp_path, capsys):
                "--algos", "random", "--seeds", "0-1", "--protocol", str(tmp_path / "tiny.yaml"),
                "--iterations", "2", "--grid", str(tmp_path / "grid.yaml"), "--store", str(store),
                "--workers", "2", "--no-progress", "--sweep", "t"])
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert rc == 0, out
+    # the chosen setting's tuning runs are the main sweep's runs on the starred tasks: copied
+    assert "reused 4 finished run(s) of other sweeps" in err
     with Store.open(store) as st:
         tune_runs = st.runs("t:tune")
         # 2 settings x the 2 starred tasks (CartPole-v1, Pendulum-v1) x 2 seeds, all done
@@ -341,6 +356,15 @@ def test_tuning_grid_on_starred_tasks_chooses_and_applies(tmp_path, capsys):
         main_runs = st.runs("t")
         assert len(main_runs) == 6  # 3 tasks x 2 seeds with the chosen setting
         assert {r.config["options"]["num_steps"] for r in main_runs} == {choice[1]["num_steps"]}
+        chosen = {(r.task, r.seed): r for r in tune_runs
+                  if r.config["options"]["num_steps"] == choice[1]["num_steps"]}
+        copied = [r for r in main_runs if (r.task, r.seed) in chosen]
+        assert len(copied) == 4 and all(r.status == "done" for r in main_runs)
+        for r in copied:
+            donor = chosen[(r.task, r.seed)]
+            assert r.metric == donor.metric and r.final_eval == donor.final_eval
+            assert [(i.iteration, i.return_sum) for i in st.iterations(r.id)] == [
+                (i.iteration, i.return_sum) for i in st.iterations(donor.id)]
     assert f"tuned random on classic: {{\"num_steps\": {choice[1]['num_steps']}}}" in out
 
 
