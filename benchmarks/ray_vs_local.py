@@ -3,6 +3,8 @@
     python benchmarks/ray_vs_local.py [--workers 2] [--seeds 0-3] [--iterations 6]
     python benchmarks/ray_vs_local.py --iterations 0     # the quick protocol's own iterations
     python benchmarks/ray_vs_local.py --plain-ray        # also Ray through ray.init, two ways
+    python benchmarks/ray_vs_local.py --suite basic --algos all --seeds 0-0 --iterations 0
+                                                         # the quick basic suite, one seed
 
 The quick protocol's REINFORCE and Random on CartPole-v1 (8 runs of 6 iterations by default),
 each backend on a fresh store with ``--workers`` workers, through :func:`run_sweep` as
@@ -57,10 +59,15 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=6, help="0: the protocol's own")
     ap.add_argument("--algos", default="reinforce,random")
     ap.add_argument("--task", default="CartPole-v1")
+    ap.add_argument("--suite", default=None, help="a suite's tasks instead of --task")
     ap.add_argument("--plain-ray", action="store_true",
                     help="also Ray started through ray.init, with and without the levers")
     args = ap.parse_args()
-    plan, _ = runner.plan_runs([args.task], args.algos.split(","),
+    from policylab.bench.suites import ALGORITHMS, suite
+
+    tasks = [t.id for t in suite(args.suite)] if args.suite else [args.task]
+    algos = list(ALGORITHMS) if args.algos == "all" else args.algos.split(",")
+    plan, _ = runner.plan_runs(tasks, algos,
                                runner.parse_seeds(args.seeds), load_protocol("quick"),
                                iterations=args.iterations or None)
     split: dict[str, dict[str, float]] = {}
@@ -105,7 +112,7 @@ def main() -> None:
                 numbers[label] = _numbers(st)
                 train[label] = sum(r.wall_time or 0.0 for r in st.runs())
                 load[label] = os.getloadavg()[0]
-    print(f"{len(plan)} runs ({args.algos} on {args.task}, seeds {args.seeds}, "
+    print(f"{len(plan)} runs ({args.algos} on {args.suite or args.task}, seeds {args.seeds}, "
           f"{args.iterations or 'the protocol'} iterations), {args.workers} workers on "
           f"{os.cpu_count()} cores")
     for b in labels:
