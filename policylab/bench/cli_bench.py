@@ -408,7 +408,7 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
                 notes: list[str], protocol: Any, tasks: list[Any], algos: list[str],
                 seeds: list[int]) -> int:
     from policylab.bench import runner
-    from policylab.bench.store import Store
+    from policylab.bench.store import TUNE_SUFFIX, Store
 
     speeds = _speeds(args.store)
     workers = args.workers or os.cpu_count() or 1
@@ -418,7 +418,7 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
     if s["grid"]:  # the tuning stage runs first, on each group's starred tasks (runner.tune)
         tune, _ = runner.plan_runs([t.id for t in tasks if t.starred], algos, seeds, protocol,
                                    options=s["grid"], **plan_kw)
-        stages.append((f"{s['sweep']}:tune", tune, "every setting of the grid"))
+        stages.append((s["sweep"] + TUNE_SUFFIX, tune, "every setting of the grid"))
         if args.store and Path(args.store).is_file():
             with Store.open(args.store) as st:
                 chosen = st.choices(s["sweep"])

@@ -40,7 +40,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from policylab.bench.store import DriverLease, IterRecord, LeaseLost, Store, config_hash
+from policylab.bench.store import (
+    TUNE_SUFFIX,
+    DriverLease,
+    IterRecord,
+    LeaseLost,
+    Store,
+    config_hash,
+)
 from policylab.bench.suites import Task, task_info
 from policylab.errors import ConfigError, PolicylabError
 
@@ -941,7 +948,7 @@ def tune(store: Store, sweep: str, tasks: Sequence[Task], algos: Sequence[str],
     import numpy as np
 
     plan_kw = {k: kw.pop(k) for k in ("iterations", "batch_size") if k in kw}
-    tune_sweep = f"{sweep}:tune"
+    tune_sweep = sweep + TUNE_SUFFIX
     groups: dict[str, list[Task]] = {}
     for t in tasks:
         groups.setdefault(t.group, [])

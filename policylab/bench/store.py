@@ -195,6 +195,10 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
+TUNE_SUFFIX = ":tune"
+"""A tuning sweep is named after its main sweep plus this (``basic-paper:tune``)."""
+
+
 @dataclass(frozen=True)
 class IterRecord:
     """One training iteration of one run.
@@ -975,6 +979,15 @@ class Store:
                    "VALUES (?, ?, ?, ?, ?, ?)",
                    (str(sweep), str(group), str(algo), json.dumps(_plain(options), sort_keys=True),
                     _none_if_nan(score), json.dumps(_plain(detail or {}), sort_keys=True)))])
+
+    @_reads
+    def tuning(self) -> list[dict[str, Any]]:
+        """Every stored tuning choice: sweep, group, algo, options, score and detail (the
+        per-task mean − std of each setting, as :func:`~policylab.bench.runner.tune` kept it)."""
+        rows = self._conn.execute("SELECT sweep, grp, algo, options, score, detail FROM choices "
+                                  "ORDER BY sweep, grp, algo").fetchall()
+        return [{"sweep": sw, "group": g, "algo": a, "options": json.loads(o), "score": sc,
+                 "detail": json.loads(d) if d else {}} for sw, g, a, o, sc, d in rows]
 
     @_reads
     def choices(self, sweep: str) -> dict[tuple[str, str], dict[str, Any]]:

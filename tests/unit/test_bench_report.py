@@ -311,3 +311,38 @@ def test_a_difference_the_run_s_task_variant_removes_does_not_explain_it() -> No
     assert dif.explain(acro, "random", [{"protocol": "paper", "env": acro + "?max_torque=3.0"}]) \
         is None
     assert dif.explain(acro, "random", [{"protocol": "paper", "env": acro + "?max_torque=50.0"}])
+
+
+def test_tuning_sweep_stays_out_of_the_table_and_its_choice_is_shown(tmp_path: Path) -> None:
+    """A tuning sweep's other settings would pool into the table's cells: the table holds the
+    main sweep only, and the choice is reported with every setting's mean − std and score."""
+    db = tmp_path / "r.db"
+    s = Store.create(db)
+    try:
+        cfg = {"algo": "reinforce", "lr": 0.01}
+        for seed, v in enumerate([4800.0, 4810.0, 4790.0]):
+            rid = s.add_run("main", CP, "reinforce", seed, cfg)
+            s.record_result(rid, final_eval=v, iterations=_iterations(v))
+            for lr, w in ((0.01, v), (0.001, 100.0 + seed)):  # the tuning sweep's two settings
+                rid = s.add_run("main:tune", CP, "reinforce", seed, {**cfg, "lr": lr})
+                s.record_result(rid, final_eval=w, iterations=_iterations(w))
+        s.record_choice("main", "basic", "reinforce", {"learning_rate": 0.01}, 1.0,
+                        {"tasks": [CP], "settings": [{"learning_rate": 0.001},
+                                                     {"learning_rate": 0.01}],
+                         "mean_minus_std": [[100.2, 4791.8]]})
+    finally:
+        s.close()
+    out = tmp_path / "rep"
+    report.write_report([db], out, n_resamples=300)
+    md = (out / "table1.md").read_text()
+    row = _md_row(md, "Cart-Pole Balancing")
+    assert row["REINFORCE"].startswith("**4800.0 ± 10.0**") and "configs" not in row["REINFORCE"]
+    assert "## Tuning" in md and "learning\\_rate = 0.01, chosen on Cart-Pole Balancing" in md
+    assert "| learning\\_rate = 0.001 | 100.2 | 0.00 |" in md
+    assert "| learning\\_rate = 0.01 | 4791.8 | 1.00 |" in md
+    doc = json.loads((out / "summary.json").read_text())
+    (choice,) = doc["stores"][0]["tuning"]
+    assert choice["options"] == {"learning_rate": 0.01} and choice["scores"] == [0.0, 1.0]
+    assert doc["stores"][0]["sweeps"] == ["main"]
+    html = (out / "index.html").read_text()
+    assert 'id="tuning"' in html and "learning_rate = 0.001" in html

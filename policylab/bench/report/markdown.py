@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from policylab.bench import paper
 from policylab.bench import stats as st
 from policylab.bench.report.model import Cell, Row, StoreData
-from policylab.bench.report.text import Notes, cell_notes, ms, num, short
+from policylab.bench.report.text import Notes, cell_notes, ms, num, short, tuning_table
 
 
 def md_escape(text: str) -> str:
@@ -100,4 +100,15 @@ def table_markdown(rows: Sequence[Row], algos: Sequence[str], stores: Sequence[S
             out += ["", ""]
         lines.append("| " + " | ".join(out) + " |")
     lines += ["", *_notes(notes, rows)]
+    choices = [c for s in stores for c in s.tuning]
+    if choices:
+        lines += ["", "## Tuning", "", "The paper's protocol: every setting of the grid on the "
+                  "starred tasks, scored per task by mean − std of the metric over the seeds, "
+                  "min-max normalised over the settings and averaged; the best setting runs "
+                  "every task of the group above (`policylab bench --grid`)."]
+        for c in choices:
+            caption, head, body = tuning_table(c)
+            lines += ["", md_escape(caption) + ":", "", "| " + " | ".join(head) + " |",
+                      "|" + "---|" * len(head)]
+            lines += ["| " + " | ".join(md_escape(x) for x in r) + " |" for r in body]
     return "\n".join(lines) + "\n"

@@ -16,7 +16,7 @@ import numpy as np
 
 from policylab.bench import differences, paper
 from policylab.bench import stats as st
-from policylab.bench.store import RunRecord, Store, config_hash
+from policylab.bench.store import TUNE_SUFFIX, RunRecord, Store, config_hash
 from policylab.errors import PolicylabError
 
 ACTIVE = ("pending", "running")
@@ -35,6 +35,24 @@ class Curve:
 
 
 @dataclass
+class TuningChoice:
+    """One stored choice of the tuning protocol (``policylab bench --grid``)."""
+
+    sweep: str
+    group: str
+    algo: str
+    options: dict[str, Any]
+    """The chosen setting."""
+    tasks: list[str]
+    """The starred tasks it was tuned on."""
+    settings: list[dict[str, Any]]
+    mean_minus_std: list[list[float | None]]
+    """(tasks, settings): mean − std of the metric over the seeds (None: a run missing)."""
+    scores: list[float | None]
+    """Per setting: the min-max normalised mean − std averaged over the tasks (best = chosen)."""
+
+
+@dataclass
 class StoreData:
     """What the report needs from one store: its runs grouped by (task, algorithm)."""
 
@@ -43,6 +61,8 @@ class StoreData:
     runs: list[RunRecord]
     curves: dict[int, Curve] = field(default_factory=dict)
     """Run id → curve, for done runs."""
+    tuning: list[TuningChoice] = field(default_factory=list)
+    """The tuning choices behind the table's sweeps (their runs are not in the table)."""
 
     def group(self, task: str, algo: str) -> list[RunRecord]:
         return [r for r in self.runs if r.task == task and r.algo == algo]
@@ -81,7 +101,11 @@ def load_store(path: str | Path, label: str, *, sweep: str | None = None,
             raise PolicylabError(
                 f"the store {str(path)!r} has no sweep {sweep!r}; its sweeps are: {names}.")
         runs = store.runs(sweep)
-        data = StoreData(str(path), label, runs)
+        if sweep is None:  # a tuning sweep's other settings are not the table's cells
+            runs = [r for r in runs if not r.sweep.endswith(TUNE_SUFFIX)]
+        tuning = [_choice(c) for c in store.tuning()
+                  if c["sweep"] in {r.sweep for r in runs}]
+        data = StoreData(str(path), label, runs, tuning=tuning)
         done = [r for r in runs if r.status == "done"]
         if not done:
             where = f" in sweep {sweep!r}" if sweep else ""
@@ -100,6 +124,18 @@ def load_store(path: str | Path, label: str, *, sweep: str | None = None,
         return data
     finally:
         store.close()
+
+
+def _choice(c: dict[str, Any]) -> TuningChoice:
+    from policylab.bench.runner import choose_setting
+
+    d = c["detail"]
+    mms = [[None if v is None else float(v) for v in row] for row in d.get("mean_minus_std", [])]
+    a = np.array([[-np.inf if v is None else v for v in row] for row in mms], dtype=float)
+    scores = [float(x) if np.isfinite(x) else None for x in choose_setting(a)[1]] if a.size \
+        else []
+    return TuningChoice(c["sweep"], c["group"], c["algo"], dict(c["options"]),
+                        list(d.get("tasks", [])), list(d.get("settings", [])), mms, scores)
 
 
 # ----------------------------------------------------------------------------- the table

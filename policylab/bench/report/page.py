@@ -19,7 +19,7 @@ import jinja2
 from policylab.bench import paper
 from policylab.bench import stats as st
 from policylab.bench.report.model import Cell, Row, StoreData, overall_agreement
-from policylab.bench.report.text import Notes, cell_notes, ms, num, short
+from policylab.bench.report.text import Notes, cell_notes, ms, num, short, tuning_table
 
 
 @dataclass(frozen=True)
@@ -190,4 +190,6 @@ def page_html(rows: Sequence[Row], algos: Sequence[str], stores: Sequence[StoreD
         overall=overall, agreement=_agreement(rows, stores),
         aggregate_tables=_aggregate_tables(agg, stores, algos),
         confidence=settings["confidence"], poi_tables=_poi_tables(agg, stores, algos),
-        b_over_a=b_over_a, curves=list(curve_files.items()), settings=settings)
+        b_over_a=b_over_a, curves=list(curve_files.items()), settings=settings,
+        tuning=[dict(zip(("caption", "head", "rows"), tuning_table(c)))
+                for s in stores for c in s.tuning])

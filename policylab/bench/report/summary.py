@@ -74,6 +74,7 @@ def summary(rows: Sequence[Row], algos: Sequence[str], stores: Sequence[StoreDat
             "path": s.path, "label": s.label, "counts": s.counts(),
             "seeds_per_cell": s.seeds_per_cell, "agreement": overall_agreement(rows, si),
             "sweeps": sorted({r.sweep for r in s.runs}),
+            "tuning": [vars(c) for c in s.tuning],
             "git_commits": sorted({r.git_commit for r in s.runs if r.git_commit}),
             "hosts": sorted({r.host for r in s.runs if r.host}),
             "versions": sorted({json.dumps(r.versions, sort_keys=True) for r in s.runs

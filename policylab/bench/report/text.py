@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from policylab.bench import differences
-from policylab.bench.report.model import Cell, Row
+from policylab.bench import differences, paper
+from policylab.bench.report.model import Cell, Row, TuningChoice
 
 
 def num(v: float | None, digits: int = 1) -> str:
@@ -73,3 +73,24 @@ class Notes:
         cells = [cs[a] for r in rows for cs in r.cells for a in cs]
         outside = [c for c in cells if c.inside_paper is False]
         return len(outside), sum(c.explained is not None for c in outside)
+
+
+def setting_text(options: dict) -> str:
+    """``learning_rate = 0.01, max_kl = 0.05`` (sorted by name)."""
+    return ", ".join(f"{k} = {v}" for k, v in sorted(options.items())) or "the defaults"
+
+
+def tuning_table(c: TuningChoice) -> tuple[str, list[str], list[list[str]]]:
+    """A tuning choice as (caption, column heads, rows of cells): per setting the mean − std of
+    each tuning task and the score, the chosen setting first in its caption."""
+    algo = paper.ALGO_LABELS.get(c.algo, c.algo)
+    labels = [r.label if (r := paper.row(t)) else t for t in c.tasks]
+    caption = (f"{algo}, {c.group} tasks (sweep {c.sweep}): {setting_text(c.options)}, chosen "
+               f"on {' and '.join(labels)}")
+    rows = []
+    for k, setting in enumerate(c.settings):
+        vals = [num(c.mean_minus_std[t][k]) if t < len(c.mean_minus_std) else "–"
+                for t in range(len(c.tasks))]
+        score = num(c.scores[k], 2) if k < len(c.scores) else "–"
+        rows.append([setting_text(setting), *vals, score])
+    return caption, ["setting", *labels, "score"], rows
