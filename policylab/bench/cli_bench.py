@@ -85,6 +85,10 @@ def register(sub: Any) -> argparse.ArgumentParser:
                             "start a local Ray with --workers CPUs")
     where.add_argument("--retries", type=int, default=2, metavar="R",
                        help="extra attempts for a failed run over all invocations (default: 2)")
+    where.add_argument("--rerun", action="store_true",
+                       help="start the planned runs over, finished or failed ones too (their "
+                            "results and checkpoints replaced; after an interruption resume "
+                            "without --rerun)")
     where.add_argument("--dry-run", action="store_true",
                        help="print the plan (runs, steps, estimated time) and run nothing")
     where.add_argument("--progress", action=argparse.BooleanOptionalAction,
@@ -381,6 +385,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(message, file=sys.stderr)
 
     run_kw = dict(backend=args.backend, workers=args.workers, retries=args.retries,
+                  rerun=args.rerun,
                   ray_address=args.ray_address, progress=args.progress, log=say)
     try:
         store.acquire_driver(command)  # held through tuning and the sweep; close() releases it
@@ -433,7 +438,7 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
     for sweep, runs, what in stages:
         if len(stages) > 1:
             print(f"stage: sweep {sweep!r} ({len(runs)} runs; {what})")
-        part = _plan_table(args.store, sweep, runs, speeds)
+        part = _plan_table(args.store, sweep, runs, speeds, args.rerun)
         sums = [a + b for a, b in zip(sums, [*part, len(runs)])]
     for n in notes:
         print(f"  skipped: {n}")
@@ -447,13 +452,13 @@ def _print_plan(args: argparse.Namespace, s: dict[str, Any], plan: list[Any],
     return 0
 
 
-def _plan_table(store_path: str | None, sweep: str, plan: list[Any],
-                speeds: Any) -> tuple[float, int, int, int]:
+def _plan_table(store_path: str | None, sweep: str, plan: list[Any], speeds: Any,
+                rerun: bool = False) -> tuple[float, int, int, int]:
     """Print one sweep's rows; (core-seconds, runs to run, steps to run, runs of unknown speed)."""
     from policylab.bench.store import Store, config_hash
 
     done_keys: set[tuple[str, str, int, str]] = set()
-    if store_path and Path(store_path).is_file():
+    if store_path and Path(store_path).is_file() and not rerun:
         with Store.open(store_path) as st:
             done_keys = {(r.task, r.algo, r.seed, config_hash(r.config))
                          for r in st.runs() if r.status == "done"}  # any sweep: reused

@@ -796,8 +796,12 @@ def _copy_run(store: Store, donor: Any, run_id: int, r: PlannedRun) -> None:
 def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: str = "local",
               workers: int | None = None, retries: int = 2, ray_address: str | None = None,
               progress: bool = False, command: str | None = None,
-              log: Callable[[str], None] | None = None) -> SweepResult:
+              log: Callable[[str], None] | None = None, rerun: bool = False) -> SweepResult:
     """Run the plan's unfinished runs on ``backend``; return the counts (see module docstring).
+
+    ``rerun`` starts every planned run over (a finished or failed one too: its result,
+    iterations and run directory are dropped first), e.g. after a change that keeps a run's
+    config but not its numbers (a speed option such as DDPG's ``update``).
 
     A run is attempted at most ``1 + retries`` times over all invocations; a Ctrl-C (or
     SIGTERM) stops the workers, puts their runs back to ``pending`` and returns. The sweep
@@ -809,13 +813,13 @@ def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: 
     with store.acquire_driver(command) as lease:  # one driver per store: see DriverLease
         return _run_sweep(store, lease, sweep, plan, backend=backend, workers=workers,
                           retries=retries, ray_address=ray_address, progress=progress,
-                          command=command, say=log or (lambda s: None), t0=t0)
+                          command=command, say=log or (lambda s: None), t0=t0, rerun=rerun)
 
 
 def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[PlannedRun], *,
                backend: str, workers: int | None, retries: int, ray_address: str | None,
                progress: bool, command: str | None, say: Callable[[str], None],
-               t0: float) -> SweepResult:
+               t0: float, rerun: bool = False) -> SweepResult:
     store.add_sweep(sweep, command)
     stale = store.requeue_stale(sweep)
     if stale:
@@ -825,10 +829,18 @@ def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[Plan
     for r in plan:
         ids.append((store.add_run(sweep, r.task, r.algo, r.seed, r.config), r))
     by_id = dict(ids)
+    if rerun:
+        import shutil
+
+        for run_id, r in ids:
+            store.reset_run(run_id)
+            shutil.rmtree(run_dir_for(store.path, run_id, r.task, r.algo, r.seed),
+                          ignore_errors=True)
+        say(f"starting {len(ids)} run(s) over (--rerun)")
     records = {rec.id: rec for rec in store.runs(sweep)}
     queue: deque[int] = deque()
     res = SweepResult(sweep)
-    donors = _finished_elsewhere(store, sweep)
+    donors = {} if rerun else _finished_elsewhere(store, sweep)
     for run_id, r in ids:
         rec = records[run_id]
         donor = donors.get((r.task, r.algo, r.seed, config_hash(r.config)))

@@ -963,6 +963,13 @@ class Store:
             params.append(host)
         self._tx([(f"UPDATE runs SET {sets} WHERE id = ?", (*params, int(run_id)))])
 
+    def reset_run(self, run_id: int) -> None:
+        """Forget run ``run_id``'s result, iterations and attempts: ``pending`` again."""
+        self._tx([("DELETE FROM iterations WHERE run_id = ?", (int(run_id),)),
+                  ("UPDATE runs SET status = 'pending', attempts = 0, error = NULL, "
+                   "metric = NULL, final_eval = NULL, steps = NULL, wall_time = NULL, "
+                   "started = NULL, ended = NULL WHERE id = ?", (int(run_id),))])
+
     def requeue_stale(self, sweep: str | None = None) -> int:
         """Runs left ``running`` by a killed driver become ``pending``; returns how many."""
         sql = "UPDATE runs SET status = 'pending' WHERE status = 'running'"

@@ -246,6 +246,29 @@ def test_dry_run_with_a_grid_plans_the_tuning_stage(tmp_path, capsys):
     assert "stage: sweep 'basic-paper' (25 runs" in out and "total: 45 runs (45 to run)" in out
 
 
+def test_rerun_starts_finished_runs_over_with_the_same_numbers(tmp_path, capsys):
+    (tmp_path / "tiny.yaml").write_text(PROTOCOL)
+    store = tmp_path / "r.db"
+    base = ["bench", "--tasks", "CartPole-v1", "--algos", "reinforce", "--seeds", "0-1",
+            "--protocol", str(tmp_path / "tiny.yaml"), "--store", str(store), "--workers", "1",
+            "--iterations", "2", "--no-progress"]
+    assert main(base) == 0
+    before = _results(store)
+    capsys.readouterr()
+    assert main([*base, "--rerun", "--dry-run"]) == 0
+    assert "(2 to run)" in capsys.readouterr().out
+    with Store.open(store) as st:
+        ended = {r.id: r.ended for r in st.runs()}
+    assert main([*base, "--rerun"]) == 0
+    out, err = capsys.readouterr()
+    assert "starting 2 run(s) over (--rerun)" in err and "2 finished now" in out
+    assert _results(store) == before  # deterministic runs: the same numbers again
+    with Store.open(store) as st:
+        for r in st.runs():
+            assert r.attempts == 1 and r.ended > ended[r.id]
+    assert main(base) == 0 and "0 finished now, 2 skipped" in capsys.readouterr().out
+
+
 def test_bad_grid_key_and_bad_stores(tmp_path, capsys):
     grid = tmp_path / "grid.yaml"
     grid.write_text("trpo:\n  max_kll: [0.01, 0.1]\n")
