@@ -774,23 +774,27 @@ def _finished_elsewhere(store: Store, sweep: str) -> dict[tuple[str, str, int, s
             if r.status == "done" and r.sweep != sweep}
 
 
-def _copy_run(store: Store, donor: Any, run_id: int, r: PlannedRun) -> None:
-    """Record ``donor``'s result (and copy its run directory) as run ``run_id``'s.
+def copy_run(src: Store, donor: Any, dst: Store, run_id: int) -> None:
+    """Record ``donor`` (a done run of ``src``) as run ``run_id`` of ``dst`` — result,
+    iterations, host, versions, commit — and copy its run directory over ``run_id``'s.
 
-    A tuning sweep's runs of the chosen setting on the starred tasks are the main sweep's runs
-    there, config for config; a run is a pure function of its config and seed, so copying it
-    is the same as running it again.
+    A run is a pure function of its config and seed, so copying one is the same as running it
+    again: a tuning sweep's chosen setting on the starred tasks is the main sweep's run there,
+    and a sweep run elsewhere (another machine, a fresh store) merges into this one
+    (``tools/store_merge.py``).
     """
     import shutil
 
-    store.record_result(run_id, metric=donor.metric, final_eval=donor.final_eval,
-                        steps=donor.steps, wall_time=donor.wall_time,
-                        iterations=store.iterations(donor.id), host=donor.host,
-                        versions=donor.versions, git_commit=donor.git_commit)
-    src = run_dir_for(store.path, donor.id, donor.task, donor.algo, donor.seed)
-    dst = run_dir_for(store.path, run_id, r.task, r.algo, r.seed)
-    if src.is_dir() and not dst.exists():
-        shutil.copytree(src, dst, ignore=shutil.ignore_patterns("worker.pid"))
+    dst.record_result(run_id, metric=donor.metric, final_eval=donor.final_eval,
+                      steps=donor.steps, wall_time=donor.wall_time,
+                      iterations=src.iterations(donor.id), host=donor.host,
+                      versions=donor.versions, git_commit=donor.git_commit)
+    s_dir = run_dir_for(src.path, donor.id, donor.task, donor.algo, donor.seed)
+    d_dir = run_dir_for(dst.path, run_id, donor.task, donor.algo, donor.seed)
+    if s_dir.resolve() != d_dir.resolve():
+        shutil.rmtree(d_dir, ignore_errors=True)
+        if s_dir.is_dir():
+            shutil.copytree(s_dir, d_dir, ignore=shutil.ignore_patterns("worker.pid"))
 
 
 def run_sweep(store: Store, sweep: str, plan: Sequence[PlannedRun], *, backend: str = "local",
@@ -845,7 +849,7 @@ def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[Plan
         rec = records[run_id]
         donor = donors.get((r.task, r.algo, r.seed, config_hash(r.config)))
         if rec.status != "done" and donor is not None:
-            _copy_run(store, donor, run_id, r)
+            copy_run(store, donor, store, run_id)
             res.reused += 1
         if rec.status == "done" or donor is not None:
             res.skipped += 1
