@@ -62,7 +62,7 @@ algorithms:
         value: 1000
         source: "ours: 1,000 random steps before learning (paper: rllab's min_pool_size 10,000 does not fit a 10,000-step budget)"
       actor_learning_rate: {value: 1.0e-4, source: "ours: the committed quick store (benchmarks/results/duan2016/quick.db) ran before the paper protocol took rllab 450f0f7's setting; kept so it resumes"}
-      update: {value: auto, source: "ours: the committed quick store's DDPG runs ran the torch update (auto is it, bit for bit); the paper protocol's NumPy path would reproduce them only to float rounding"}
+      update: {value: numpy, source: "ours, as the paper protocol: the written-out passes on NumPy's pinned OpenBLAS, ~2.3x the torch update at the 400-300 networks (benchmarks/ddpg_update.py), equal to it to float rounding; the committed quick store's DDPG runs were rerun with it (policylab bench --rerun, 2026-12-22)"}
       init: {value: torch, source: "ours: the committed quick store's DDPG runs started from nn.Linear's initialisation, before the paper protocol took rllab 450f0f7's; kept so it resumes"}
       warmup: {value: uniform, source: "ours: the committed quick store's DDPG runs filled the replay with uniform random actions, before the paper protocol took rllab 450f0f7's noisy-policy fill; kept so it resumes"}
       report: {value: training, source: "ours: the committed quick store's DDPG runs reported their training episodes, before the paper protocol took rllab 450f0f7's noise-free evaluation; kept so it resumes"}
