@@ -346,3 +346,23 @@ def test_tuning_sweep_stays_out_of_the_table_and_its_choice_is_shown(tmp_path: P
     assert doc["stores"][0]["sweeps"] == ["main"]
     html = (out / "index.html").read_text()
     assert 'id="tuning"' in html and "learning_rate = 0.001" in html
+
+
+def test_a_task_variant_row_follows_its_task_and_is_compared_with_the_paper(tmp_path: Path
+                                                                          ) -> None:
+    variant = CP + "?reset_mode=rllab"
+    db = make_store(tmp_path / "r.db", {(CP, "trpo"): [4880.0, 4890.0, 4870.0],
+                                        (CP, "random"): [77.0, 77.2, 77.1],
+                                        (variant, "trpo"): [4700.0, 4710.0, 4690.0]})
+    out = tmp_path / "rep"
+    report.write_report([db], out, n_resamples=300)
+    md = (out / "table1.md").read_text()
+    labels = [ln.split(" | ")[0].lstrip("| ") for ln in md.splitlines() if ln.startswith("| ")]
+    i = labels.index("Cart-Pole Balancing")
+    assert labels[i + 1] == "Cart-Pole Balancing [reset\\_mode=rllab]"
+    row = _md_row(md, "Cart-Pole Balancing [reset\\_mode=rllab]")
+    # compared with the paper's TRPO cell (4869.8 ± 37.6): 4700 lies outside ± 2 std
+    assert row["TRPO"].startswith("**4700.0 ± 10.0** †") and "(**4869.8 ± 37.6**)" in row["TRPO"]
+    assert row["Kendall τ"] == "" and row["bold sets agree"] == ""  # no ranking of its own
+    doc = json.loads((out / "summary.json").read_text())
+    assert "reset_mode" not in json.dumps(doc["aggregates"])  # scores count the paper's rows

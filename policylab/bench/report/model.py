@@ -232,13 +232,25 @@ def build_rows(stores: Sequence[StoreData], *, skip_empty: bool = False,
     (the paper's order, then others)."""
     ran_tasks = {t for s in stores for t in s.tasks}
     ran_algos = {a for s in stores for a in s.algos}
+    from policylab.envs.options import split_options
+
     algos = list(paper.ALGOS) + sorted(ran_algos - set(paper.ALGOS))
-    tasks = [r.task for r in paper.TABLE1] + sorted(ran_tasks - {r.task for r in paper.TABLE1})
+    # a variant ``ID?key=value`` of a paper task follows its row and is compared with it
+    variants: dict[str, list[str]] = {}
+    for t in sorted(ran_tasks):
+        base = split_options(t)[0]
+        if base != t and paper.row(base) is not None:
+            variants.setdefault(base, []).append(t)
+    placed = {v for vs in variants.values() for v in vs}
+    tasks = [t for r in paper.TABLE1 for t in (r.task, *variants.get(r.task, []))]
+    tasks += sorted(ran_tasks - set(tasks) - placed)
     rows: list[Row] = []
     for task in tasks:
         if skip_empty and task not in ran_tasks:
             continue
-        prow = paper.row(task)
+        base = split_options(task)[0]
+        variant = base != task
+        prow = paper.row(base)
         paper_bold = st.bold_from_stats(_paper_stats(prow), alpha).bold if prow else frozenset()
         cells_per_store: list[dict[str, Cell]] = []
         agreements: list[Agreement] = []
@@ -261,9 +273,9 @@ def build_rows(stores: Sequence[StoreData], *, skip_empty: bool = False,
                                                          pc.mean, pc.std, pc.n)
                     if c.inside_paper is False:
                         configs = [r.config for r in s.group(task, a) if r.status == "done"]
-                        c.explained = differences.explain(task, a, configs)
+                        c.explained = differences.explain(base, a, configs)
             cells_per_store.append(cells)
-            if prow is not None:
+            if prow is not None and not variant:  # a variant row is no ranking of the paper's
                 common = [a for a in algos if a in samples and prow.cells.get(a) is not None]
                 ours = st.bold_from_samples({a: samples[a] for a in common}, alpha)
                 theirs = st.bold_from_stats(_paper_stats(prow, common), alpha)
@@ -273,7 +285,10 @@ def build_rows(stores: Sequence[StoreData], *, skip_empty: bool = False,
                 agreements.append(Agreement(common, tau, tau_p,
                                             [a for a in common if a in ours.bold],
                                             [a for a in common if a in theirs.bold]))
-        row = Row(task, prow.label if prow else task, prow.category if prow else "other", prow,
+        label = prow.label if prow else task
+        if variant and prow is not None:
+            label += f" [{task.partition('?')[2]}]"
+        row = Row(task, label, prow.category if prow else "other", prow,
                   paper_bold, cells_per_store, agreements)
         if len(stores) == 2:
             for a in algos:
