@@ -17,8 +17,9 @@ differences:
       -1915.8 (horizon 500) and -393.5 (horizon 100) against the paper's -1904.5 and -393.2;
       over +-50 N m it gives -1292.9 and -284.1 (the paper's code is not the released one:
       rllab's first public commit post-dates the paper, and its acrobot file keeps a
-      commented-out +-3 torque control).
-    fixed_by: {max_torque: 3.0}   # the paper protocol runs this variant (protocols/paper.yaml, tasks)
+      commented-out +-3 torque control). The learners' numbers support the released +-50
+      model (TRPO near the paper's -326.0 on it, -987.0 on +-3), which the paper protocol runs.
+    fixed_by: {max_torque: 3.0}   # runs on this variant (--tasks "ID?max_torque=3.0") lack it
     evidence: >-
       benchmarks/random_scale.py (results: benchmarks/results/duan2016/random_scale.md): 32 copies, 2 horizons, seed 0, actions uniform or Gaussian of
       scale 1, 2, 3, 5 or 50 N m with rescale_actions=False; Gaussian sigma 2 gives -1893.5 and

@@ -44,11 +44,15 @@ def test_the_paper_protocol_runs_the_paper_variants_and_quick_keeps_the_released
     paper, quick = load_protocol("paper"), load_protocol("quick")
     cfg = paper.run_config("rllab/CartPoleBalancing-v0", "basic", "trpo")
     assert cfg["env"] == "rllab/CartPoleBalancing-v0?reset_mode=consistent"
+    # the acrobots are the released +-50 N m model, the learners' (not the Random row's +-3)
     assert paper.run_config("rllab/AcrobotSwingUp-LS-v0", "partially-observable",
-                            "trpo")["env"] == "rllab/AcrobotSwingUp-LS-v0?max_torque=3.0"
-    # a variant named on the command line wins over the protocol's
-    assert paper.run_config("rllab/AcrobotSwingUp-v0?max_torque=50.0", "basic",
-                            "trpo")["env"] == "rllab/AcrobotSwingUp-v0?max_torque=50.0"
+                            "trpo")["env"] == "rllab/AcrobotSwingUp-LS-v0"
+    # a variant named on the command line is the run's task
+    assert paper.run_config("rllab/AcrobotSwingUp-v0?max_torque=3.0", "basic",
+                            "trpo")["env"] == "rllab/AcrobotSwingUp-v0?max_torque=3.0"
+    # and wins over the protocol's own variant
+    assert paper.run_config("rllab/CartPoleBalancing-v0?reset_mode=rllab", "basic",
+                            "trpo")["env"] == "rllab/CartPoleBalancing-v0?reset_mode=rllab"
     assert quick.run_config("rllab/CartPoleBalancing-v0", "basic", "trpo")["env"] == \
         "rllab/CartPoleBalancing-v0"
     opts = cfg["options"]
@@ -57,7 +61,7 @@ def test_the_paper_protocol_runs_the_paper_variants_and_quick_keeps_the_released
     assert ddpg["actor_learning_rate"] == 1e-3
     assert ddpg["update"] == "numpy"  # the speed path, chosen before the column ran
     assert quick.run_config("rllab/CartPoleBalancing-v0", "basic",
-                            "ddpg")["options"]["update"] == "auto"  # as its store ran
+                            "ddpg")["options"]["update"] == "numpy"  # as its store was remade
 
 
 def test_the_paper_protocol_gives_cem_and_cmaes_rllabs_samples_per_iteration(tmp_path):

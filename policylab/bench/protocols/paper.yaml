@@ -98,13 +98,12 @@ tasks:
   rllab/CartPoleBalancing-LS-v0: *consistent_reset
   rllab/CartPoleBalancing-NO-v0: *consistent_reset
   rllab/CartPoleBalancing-SI-v0: *consistent_reset
-  rllab/AcrobotSwingUp-v0: &paper_torque
-    max_torque:
-      value: 3.0
-      source: "the paper's Random row: uniform random torques in +-3 N m give -1915.8 (horizon 500) and -393.5 (horizon 100) against the paper's -1904.5 and -393.2; rllab's released +-50 gives -1292.9 and -284.1, and its acrobot file keeps a commented-out +-3 torque control (benchmarks/random_scale.py, results/duan2016/random_scale.md)"
-  rllab/AcrobotSwingUp-LS-v0: *paper_torque
-  rllab/AcrobotSwingUp-NO-v0: *paper_torque
-  rllab/AcrobotSwingUp-SI-v0: *paper_torque
+  # The acrobots stay rllab's released +-50 N m model, which the learners' numbers support: TRPO
+  # on it averages -349 over the first 288 iterations of seed 0 (-283 an iteration by then)
+  # against the paper's -326.0 +- 24.4 over 500, and -987.0 +- 98.5 on the +-3 N m elbow that
+  # the Random row matches (this protocol's variant until 2026-12-22; those runs are in sweep
+  # `variants` of the committed store). The Random row keeps a named difference
+  # (differences.yaml): the paper's random acrobot behaves as if the elbow had +-3 N m.
 algorithms:
   # kind: batch (num_envs x num_steps = batch_size), blackbox (a population; episodes cut at the
   # horizon) or ddpg (env steps, one gradient step per env step). preset: false = no preset;
