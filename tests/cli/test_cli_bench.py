@@ -246,12 +246,17 @@ def test_dry_run_with_a_grid_plans_the_tuning_stage(tmp_path, capsys):
     assert "stage: sweep 'basic-paper' (25 runs" in out and "total: 45 runs (45 to run)" in out
 
 
-def test_rerun_starts_finished_runs_over_with_the_same_numbers(tmp_path, capsys):
+def _tiny_two_seeds(tmp_path: Path, algo: str) -> tuple[Path, list[str]]:
+    """(store, the bench arguments) of 2 seeds x 2 iterations of ``algo`` on CartPole-v1."""
     (tmp_path / "tiny.yaml").write_text(PROTOCOL)
     store = tmp_path / "r.db"
-    base = ["bench", "--tasks", "CartPole-v1", "--algos", "reinforce", "--seeds", "0-1",
-            "--protocol", str(tmp_path / "tiny.yaml"), "--store", str(store), "--workers", "1",
-            "--iterations", "2", "--no-progress"]
+    return store, ["bench", "--tasks", "CartPole-v1", "--algos", algo, "--seeds", "0-1",
+                   "--protocol", str(tmp_path / "tiny.yaml"), "--store", str(store),
+                   "--workers", "1", "--iterations", "2", "--no-progress"]
+
+
+def test_rerun_starts_finished_runs_over_with_the_same_numbers(tmp_path, capsys):
+    store, base = _tiny_two_seeds(tmp_path, "reinforce")
     assert main(base) == 0
     before = _results(store)
     capsys.readouterr()
@@ -293,11 +298,7 @@ def test_bad_grid_key_and_bad_stores(tmp_path, capsys):
 
 
 def test_dry_run_status_and_export(tmp_path, capsys):
-    (tmp_path / "tiny.yaml").write_text(PROTOCOL)
-    store = tmp_path / "r.db"
-    base = ["bench", "--tasks", "CartPole-v1", "--algos", "random", "--seeds", "0-1",
-            "--protocol", str(tmp_path / "tiny.yaml"), "--store", str(store), "--workers", "1",
-            "--iterations", "2", "--no-progress"]
+    store, base = _tiny_two_seeds(tmp_path, "random")
     assert main([*base, "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "total: 2 runs (2 to run), 1,024 env steps" in out and not store.exists()
