@@ -28,6 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -186,9 +187,12 @@ def plan_runs(tasks: Sequence[str], algos: Sequence[str], seeds: Sequence[int], 
 
 
 def run_dir_for(store_path: str | Path, run_id: int, task: str, algo: str, seed: int) -> Path:
-    """``<store>.runs/<id>-<algo>-<task>-s<seed>`` beside the store file."""
+    """``<store>.runs/<id>-<algo>-<task>-s<seed>`` beside the store file; characters of the task
+    id that are not letters, digits, ``.``, ``_`` or ``-`` (its ``/``, a variant's ``?``, ``=``
+    and ``&``) become ``_``, so the name is a file name on every system."""
     p = Path(store_path)
-    return p.with_name(p.name + ".runs") / f"{run_id:05d}-{algo}-{task.replace('/', '_')}-s{seed}"
+    safe = re.sub(r"[^A-Za-z0-9._-]", "_", task)
+    return p.with_name(p.name + ".runs") / f"{run_id:05d}-{algo}-{safe}-s{seed}"
 
 
 # ---------------------------------------------------------------------------- versions

@@ -428,3 +428,11 @@ def test_dry_run_estimates_an_unlisted_task_from_its_env_speed():
     own = 1 / 1000 - 1 / 4000
     assert _speed_for(speeds, run("B")) == pytest.approx(1 / (own + 1 / 2000))
     assert _speed_for(speeds, run("C")) == 1000.0  # no env figure: the slowest listed task
+
+
+def test_a_variant_run_directory_is_a_plain_file_name(tmp_path):
+    d = runner.run_dir_for(tmp_path / "r.db", 7, "rllab/AcrobotSwingUp-v0?max_torque=3.0&x=1",
+                           "trpo", 2)
+    assert d == tmp_path / "r.db.runs" / "00007-trpo-rllab_AcrobotSwingUp-v0_max_torque_3.0_x_1-s2"
+    assert runner.run_dir_for(tmp_path / "r.db", 1, "rllab/CartPoleBalancing-v0", "tnpg",
+                              0).name == "00001-tnpg-rllab_CartPoleBalancing-v0-s0"
