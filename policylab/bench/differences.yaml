@@ -18,7 +18,8 @@ differences:
       over +-50 N m it gives -1292.9 and -284.1 (the paper's code is not the released one:
       rllab's first public commit post-dates the paper, and its acrobot file keeps a
       commented-out +-3 torque control). The learners' numbers support the released +-50
-      model (TRPO near the paper's -326.0 on it, -987.0 on +-3), which the paper protocol runs.
+      model (TRPO -315.7 +- 3.8 on it against the paper's -326.0 +- 24.4, -987.0 +- 98.5 on
+      +-3), which the paper protocol runs.
     fixed_by: {max_torque: 3.0}   # runs on this variant (--tasks "ID?max_torque=3.0") lack it
     evidence: >-
       benchmarks/random_scale.py (results: benchmarks/results/duan2016/random_scale.md): 32 copies, 2 horizons, seed 0, actions uniform or Gaussian of

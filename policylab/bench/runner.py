@@ -29,6 +29,7 @@ import itertools
 import math
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -787,8 +788,6 @@ def copy_run(src: Store, donor: Any, dst: Store, run_id: int) -> None:
     and a sweep run elsewhere (another machine, a fresh store) merges into this one
     (``tools/store_merge.py``).
     """
-    import shutil
-
     dst.record_result(run_id, metric=donor.metric, final_eval=donor.final_eval,
                       steps=donor.steps, wall_time=donor.wall_time,
                       iterations=src.iterations(donor.id), host=donor.host,
@@ -838,8 +837,6 @@ def _run_sweep(store: Store, lease: DriverLease, sweep: str, plan: Sequence[Plan
         ids.append((store.add_run(sweep, r.task, r.algo, r.seed, r.config), r))
     by_id = dict(ids)
     if rerun:
-        import shutil
-
         for run_id, r in ids:
             store.reset_run(run_id)
             shutil.rmtree(run_dir_for(store.path, run_id, r.task, r.algo, r.seed),

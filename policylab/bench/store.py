@@ -999,9 +999,8 @@ class Store:
     @_reads
     def choices(self, sweep: str) -> dict[tuple[str, str], dict[str, Any]]:
         """(group, algo) → chosen options of a tuning sweep."""
-        rows = self._conn.execute("SELECT grp, algo, options FROM choices WHERE sweep = ?",
-                                  (str(sweep),)).fetchall()
-        return {(g, a): json.loads(o) for g, a, o in rows}
+        return {(c["group"], c["algo"]): c["options"] for c in self.tuning()
+                if c["sweep"] == str(sweep)}
 
     def set_versions(self, run_id: int, versions: Mapping[str, str],
                      git_commit: str | None) -> None:

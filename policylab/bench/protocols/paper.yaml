@@ -99,9 +99,8 @@ tasks:
   rllab/CartPoleBalancing-NO-v0: *consistent_reset
   rllab/CartPoleBalancing-SI-v0: *consistent_reset
   # The acrobots stay rllab's released +-50 N m model, which the learners' numbers support: TRPO
-  # on it averages -349 over the first 288 iterations of seed 0 (-283 an iteration by then)
-  # against the paper's -326.0 +- 24.4 over 500, and -987.0 +- 98.5 on the +-3 N m elbow that
-  # the Random row matches (this protocol's variant until 2026-12-22; those runs are in sweep
+  # on it scores -315.7 +- 3.8 (seeds 0-4) against the paper's -326.0 +- 24.4, and -987.0 +-
+  # 98.5 on the +-3 N m elbow that the Random row matches (this protocol's variant until 2026-12-22; those runs are in sweep
   # `variants` of the committed store). The Random row keeps a named difference
   # (differences.yaml): the paper's random acrobot behaves as if the elbow had +-3 N m.
 algorithms:

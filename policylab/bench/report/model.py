@@ -103,8 +103,8 @@ def load_store(path: str | Path, label: str, *, sweep: str | None = None,
         runs = store.runs(sweep)
         if sweep is None:  # a tuning sweep's other settings are not the table's cells
             runs = [r for r in runs if not r.sweep.endswith(TUNE_SUFFIX)]
-        tuning = [_choice(c) for c in store.tuning()
-                  if c["sweep"] in {r.sweep for r in runs}]
+        sweeps = {r.sweep for r in runs}
+        tuning = [_choice(c) for c in store.tuning() if c["sweep"] in sweeps]
         data = StoreData(str(path), label, runs, tuning=tuning)
         done = [r for r in runs if r.status == "done"]
         if not done:
@@ -230,10 +230,10 @@ def build_rows(stores: Sequence[StoreData], *, skip_empty: bool = False,
                alpha: float = st.ALPHA) -> tuple[list[Row], list[str]]:
     """The table: rows (paper's order, then tasks the paper lacks) and the algorithm columns
     (the paper's order, then others)."""
-    ran_tasks = {t for s in stores for t in s.tasks}
-    ran_algos = {a for s in stores for a in s.algos}
     from policylab.envs.options import split_options
 
+    ran_tasks = {t for s in stores for t in s.tasks}
+    ran_algos = {a for s in stores for a in s.algos}
     algos = list(paper.ALGOS) + sorted(ran_algos - set(paper.ALGOS))
     # a variant ``ID?key=value`` of a paper task follows its row and is compared with it
     variants: dict[str, list[str]] = {}
