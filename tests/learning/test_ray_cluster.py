@@ -2,8 +2,9 @@
 --head`, `ray start --address`, each node its own raylet and temp dir), driven by `policylab bench
 --backend ray --ray-address auto`:
 
-1. the second node's raylet is SIGKILLed while a run is mid-way on it: Ray retries the lost run
-   on the head, it continues from its checkpoint, and the sweep finishes;
+1. the second node is lost (its run's worker, raylet and every other process SIGKILLed) while a
+   run is mid-way on it: Ray retries the lost run on the head, it continues from its
+   checkpoint, and the sweep finishes;
 2. the head then dies (every process of it SIGKILLed) while runs are under way: the driver ends;
 3. a new cluster and a restarted driver resume from the store;
 
@@ -91,13 +92,6 @@ def _session(sid: int) -> list[int]:
     return out
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        return (Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")).decode()
-    except OSError:
-        return ""
-
-
 class Node:
     """One Ray node: `ray start ... --block` in a session of its own, so its processes are
     known by pid (the session's members) and nothing else is touched."""
@@ -126,12 +120,6 @@ class Node:
 
     def pids(self) -> list[int]:
         return _session(self.proc.pid)
-
-    def raylet(self) -> int | None:
-        for pid in self.pids():
-            if "raylet/raylet" in _cmdline(pid).split(" ")[0]:
-                return pid
-        return None
 
     def kill(self) -> None:
         """SIGKILL every process of this node, by pid."""
@@ -239,17 +227,21 @@ def test_a_two_node_cluster_loses_a_node_then_its_head(tmp_path_factory):
         nodes.append(second)
         _alive_nodes(head_port, nodes, t_end)
 
-        # 1. the second node's raylet dies while a run is mid-way on that node
+        # 1. the second node dies while a run is mid-way on it
         driver = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True, env=env)
         drivers.append(driver)
         lost = None
         while lost is None and time.time() < t_end and driver.poll() is None:
             on_second = set(second.pids())
-            lost = next((r for r, pid in _mid_way(store) if pid in on_second), None)
+            lost, pid = next(((r, p) for r, p in _mid_way(store) if p in on_second), (None, 0))
             time.sleep(0.1)
         assert lost is not None, "no run went mid-way on the second node"
-        os.kill(second.raylet(), signal.SIGKILL)
+        # the node is lost with everything on it, its run's worker first: a raylet killed alone
+        # leaves the worker able to finish its run and hand the result to the driver directly
+        # (seen on a loaded machine), and then nothing is retried
+        os.kill(pid, signal.SIGKILL)
+        second.kill()
 
         # 2. the head dies once the lost run is done again (retried) and others are under way
         def lost_run_redone() -> bool:
