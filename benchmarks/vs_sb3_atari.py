@@ -30,10 +30,11 @@ Before timing, one throwaway optimizer imports ``torch._dynamo`` (~2.4 s here), 
 ``torch.optim`` optimizer loads when it is first built — inside policylab's ``train`` but before
 SB3's ``learn``. ``--nchw`` adds a policylab row with the Nature CNN's channels_last layout off
 (the layout before it was added), ``--f32-rollout`` one with PPO's rollout stored as float32
-copies (the storage before uint8 / NHWC rollouts; it also prints both rollouts' bytes), each in
-the same process run. Needs the ``bench`` and ``atari``
-extras (envpool: ``pip install envpool``). The numbers depend on what else the machine runs: run
-it pinned and alone where you can, e.g.
+copies (the storage before uint8 / NHWC rollouts; it also prints both rollouts' bytes),
+``--full-next-pass`` one with V(final_obs) computed over every row of the rollout (the value
+pass before the next step's values were reused), each in the same process run. Needs the
+``bench`` and ``atari`` extras (envpool: ``pip install envpool``). The numbers depend on what
+else the machine runs: run it pinned and alone where you can, e.g.
 
     taskset -c 0 python benchmarks/vs_sb3_atari.py --threads 1 --skip envs --nchw
     taskset -c 0 python benchmarks/vs_sb3_atari.py --threads 1 --skip envs dqn --f32-rollout
@@ -193,6 +194,23 @@ def f32_rollout(fn, *args):
         ppo.rollout_storage = real
 
 
+def full_next_pass(fn, *args):
+    """``fn(*args)`` with every rollout's V(final_obs) from one pass over all T·N final
+    observations (``collect(..., full_next_pass=True)``, the definition; the same values up to
+    rounding, tests/unit/test_rollout_images.py). PPO's ``collect_gae`` imports ``collect``
+    when called, so replacing the module's attribute reaches it."""
+    import functools
+
+    from policylab.data import rollout
+
+    real = rollout.collect
+    rollout.collect = functools.partial(real, full_next_pass=True)
+    try:
+        return fn(*args)
+    finally:
+        rollout.collect = real
+
+
 def rollout_bytes() -> tuple[int, int]:
     """Bytes of PPO's rollout at the zoo Atari settings (8 envs × 128 steps of (4, 84, 84)
     frames, Discrete actions): float32 copies, and the uint8 / NHWC storage it uses."""
@@ -255,6 +273,8 @@ def main() -> None:
                     help="also time policylab with the Nature CNN's channels_last layout off")
     ap.add_argument("--f32-rollout", action="store_true",
                     help="also time policylab's PPO with its rollout stored as float32 copies")
+    ap.add_argument("--full-next-pass", action="store_true",
+                    help="also time policylab's PPO with V(final_obs) over every rollout row")
     ap.add_argument("--dqn-starts", type=int, default=1_000, help="DQN learning_starts")
     ap.add_argument("--env-steps", type=int, default=300, help="vector steps per env timing")
     ap.add_argument("--copies", type=int, nargs="+", default=[8, 32])
@@ -275,6 +295,9 @@ def main() -> None:
                   f"uint8 {u8 / 1e6:.1f} MB ({f32 / u8:.2f}x less)")
             train_rows.append(("PPO (8 envs), float32 rollout",
                                f32_rollout(ppo_policylab, args.ppo_steps, args.seed), peer))
+        if args.full_next_pass:
+            train_rows.append(("PPO (8 envs), full V(s') pass",
+                               full_next_pass(ppo_policylab, args.ppo_steps, args.seed), peer))
         train_rows.append(("PPO (8 envs)", ppo_policylab(args.ppo_steps, args.seed), peer))
     if "dqn" not in args.skip:
         peer = dqn_sb3(args.dqn_steps, args.dqn_starts, args.seed)

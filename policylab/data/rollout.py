@@ -235,6 +235,7 @@ def collect(
     act_fn: ActFn,
     value_fn: ValueFn | None = None,
     on_transition: Callable[[Any], None] | None = None,
+    full_next_pass: bool = False,
 ) -> np.ndarray:
     """Run ``act_fn`` in ``venv`` for ``buffer.num_steps`` steps, filling ``buffer``.
 
@@ -248,7 +249,11 @@ def collect(
     After the loop, ``next_value`` = V(final_obs) in one batched call
     ``value_fn(final_obs.reshape(T*N, *obs_shape))``, so truncated episodes bootstrap from the
     real final observation, not from the reset one; ``value_fn=None`` (critic-free methods such
-    as REINFORCE) leaves zeros.  Everything runs under ``torch.no_grad()``.
+    as REINFORCE) leaves zeros.  Where ``act_fn`` gave the values and is a method of the same
+    object as ``value_fn`` (``policy.act_logp``, ``policy.value``), the rows that did not end an
+    episode take V(s_{t+1}) from the next step's ``value`` instead (the same values up to
+    rounding; see :func:`_next_values_from_acted`); ``full_next_pass=True`` runs the definition
+    above.  Everything runs under ``torch.no_grad()``.
 
     Args:
         venv: a vector env with ``step(actions) -> Transition``.
@@ -259,6 +264,8 @@ def collect(
             ``ActorCritic.act_value``.
         value_fn: ``obs (B, *obs_shape) → (B,)``, e.g. ``ActorCritic.value``; None for zeros.
         on_transition: called with every ``Transition``.
+        full_next_pass: V(final_obs) for every row in one batched call, even where the next
+            step's value could be reused.
 
     Returns:
         The observation to act on next, ``(N, *obs_shape)`` — pass it to the next ``collect``.
@@ -310,10 +317,39 @@ def collect(
             v_both = value_fn(both).reshape(2, T, N)
             buffer.value.copy_(v_both[0])
             buffer.next_value.copy_(v_both[1])
-        else:
+        elif full_next_pass or not _same_module(act_fn, value_fn):
             final_obs = buffer.final_obs.reshape(T * N, *buffer.obs_shape)
             buffer.next_value.copy_(value_fn(final_obs).reshape(T, N))
+        else:
+            _next_values_from_acted(buffer, value_fn)
     return obs
+
+
+def _same_module(act_fn: Any, value_fn: Any) -> bool:
+    """Whether ``act_fn`` and ``value_fn`` are methods of one object (so the values ``act_fn``
+    returns are ``value_fn``'s, e.g. ``policy.act_logp`` and ``policy.value``)."""
+    owner = getattr(act_fn, "__self__", None)
+    return owner is not None and owner is getattr(value_fn, "__self__", None)
+
+
+def _next_values_from_acted(buffer: RolloutBuffer, value_fn: ValueFn) -> None:
+    """``next_value`` = V(final_obs) with a value pass over only the rows that need one.
+
+    Where step t did not end an episode, final_obs_t *is* s_{t+1}, the observation acted on at
+    step t+1, whose V the policy gave while acting: ``next_value[t] = value[t+1]``. Only the rows
+    that ended an episode (terminated or truncated: the true last observation, before the reset)
+    and the rollout's last step go through ``value_fn``: on Atari ~N rows instead of T·N, ~1 s of
+    Nature-CNN passes an iteration at 8 × 128. The same values as the full pass up to rounding
+    (a row's value depends in its last bits on the batch it is computed in); `collect`'s
+    ``full_next_pass=True`` is the definition, tested against this."""
+    T, N = buffer.num_steps, buffer.num_envs
+    nv = buffer.next_value
+    nv[:-1] = buffer.value[1:]
+    need = (buffer.terminated + buffer.truncated) > 0  # (T, N)
+    need[-1] = True
+    rows = need.reshape(T * N).nonzero().squeeze(1)
+    final_obs = buffer.final_obs.reshape(T * N, *buffer.obs_shape)
+    nv.view(T * N)[rows] = value_fn(take_rows(final_obs, rows)).reshape(-1)
 
 
 class Segment(NamedTuple):

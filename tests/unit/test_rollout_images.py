@@ -233,3 +233,55 @@ def test_channels_last_needs_chw_one_sentence(shape):
     space = gym.spaces.Box(0, 255, shape, np.uint8)
     with pytest.raises(ConfigError, match="channels_last storage needs"):
         RolloutBuffer.for_spaces(4, 2, space, gym.spaces.Discrete(2), channels_last=True)
+
+
+@pytest.mark.parametrize("kw", [{"obs_dtype": torch.uint8, "channels_last": True}, {}],
+                         ids=["uint8-nhwc", "float32"])
+def test_next_values_reused_from_the_next_step_equal_the_full_pass(kw):
+    """The rollout's V(final_obs) taken from the next step's V(s_{t+1}) where the episode goes
+    on, a value pass only for the rows that ended one and the last step, against the definition
+    (one pass over every final observation): the same values up to rounding, the same
+    everything else; and the rows that ended an episode do not take the next step's value."""
+    space = Frames.observation_space
+    torch.manual_seed(0)
+    policy = CNNActorCritic(space, Frames.action_space)
+    out = []
+    for full in (False, True):
+        buf = RolloutBuffer.for_spaces(40, 3, space, Frames.action_space, **kw)
+        venv = make_vec(Frames, num_envs=3, seed=5)
+        torch.manual_seed(1)
+        collect(venv, buf, venv.reset(), policy.act_logp, policy.value, full_next_pass=full)
+        out.append(buf)
+    fast, ref = out
+    ended = (ref.terminated + ref.truncated) > 0
+    assert ended.sum() >= 3 and (~ended[:-1]).sum() > 0
+    for name in ("obs", "final_obs", "act", "logp", "value", "rew", "terminated", "truncated"):
+        assert torch.equal(getattr(fast, name), getattr(ref, name)), name
+    torch.testing.assert_close(fast.next_value, ref.next_value, rtol=1e-5, atol=1e-6)
+    # where an episode went on, next_value[t] is the next step's value itself
+    assert torch.equal(fast.next_value[:-1][~ended[:-1]], fast.value[1:][~ended[:-1]])
+    # where it ended, the next step acted on a reset observation: its value is not V(final_obs)
+    assert not torch.allclose(ref.value[1:][ended[:-1]], ref.next_value[:-1][ended[:-1]])
+
+
+def test_next_values_are_not_reused_from_an_act_fn_of_another_object():
+    """A behaviour ``act_fn`` that is not the critic's (Off-PAC's returns zeros as values) gets
+    the full pass: ``next_value`` is V(final_obs), not the zeros."""
+    space = Frames.observation_space
+    torch.manual_seed(0)
+    policy = CNNActorCritic(space, Frames.action_space)
+
+    def behaviour(obs):
+        a, logp, v = policy.act_logp(obs)
+        return a, logp, torch.zeros_like(v)
+
+    bufs = []
+    for fn, full in ((behaviour, False), (policy.act_logp, True)):
+        buf = RolloutBuffer.for_spaces(8, 2, space, Frames.action_space)
+        venv = make_vec(Frames, num_envs=2, seed=3)
+        torch.manual_seed(1)
+        collect(venv, buf, venv.reset(), fn, policy.value, full_next_pass=full)
+        bufs.append(buf)
+    assert torch.equal(bufs[0].value, torch.zeros_like(bufs[0].value))
+    assert torch.equal(bufs[0].next_value, bufs[1].next_value)
+    assert bufs[0].next_value.abs().sum() > 0
