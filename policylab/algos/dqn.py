@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
@@ -38,7 +38,7 @@ from policylab.envs import atari
 from policylab.envs.atari import AtariVecEnv
 from policylab.envs.spaces import obs_dim
 from policylab.explore import epsilon_greedy, linear_epsilon
-from policylab.fast.dqn import choose_step
+from policylab.fast.dqn import choose_step, make_numpy_update, numpy_supports
 from policylab.nn.cnn import CNNQNetwork, use_cnn
 from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
 from policylab.registry import register
@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 
 @dataclass
 class Config(BaseConfig):
+    speed_options: ClassVar[frozenset[str]] = frozenset({"update"})
     total_timesteps: int = 50_000
     """Environment steps to train for, summed over all environment copies."""
     learning_rate: float = 2.3e-3
@@ -118,6 +119,12 @@ class Config(BaseConfig):
     """torch.compile the train step, 8 gradient steps per call with double=False (~30% faster
     steps; ~30 s to compile the first time, ~5 s from PyTorch's cache: it pays off only for long
     runs); Double DQN's targets need the online network of every step, so one step per call."""
+    update: str = "torch"
+    """'torch', or 'numpy': each round's passes (targets, forward, closed-form backward) and the
+    acting pass in NumPy, whose pinned OpenBLAS kernel runs small products ~3× faster than the
+    reproducible MKL branch (~2× faster MinAtar steps); the same maths to float rounding, not
+    the same bits (policylab/fast/dqn.py). For plain-MLP and one-convolution (MinAtar) Q-networks
+    without a dueling head on the CPU; elsewhere the torch update runs."""
 
     def validate(self) -> None:
         super().validate()
@@ -132,6 +139,12 @@ class Config(BaseConfig):
         one_of(self, "loss", ("huber", "mse"))
         one_of(self, "policy", ("mlp", "cnn"))
         one_of(self, "optimizer", ("adam", "rmsprop"))
+        one_of(self, "update", ("torch", "numpy"))
+        if self.compile and self.update == "numpy":
+            from policylab.errors import ConfigError
+
+            raise ConfigError("dqn options compile=True and update='numpy' exclude each other; "
+                              "drop one of them.")
         if self.compile and self.optimizer != "adam":
             from policylab.errors import ConfigError
 
@@ -288,6 +301,10 @@ def _train(cfg: Config, run: Run) -> QNetwork:
             adam_step(opt, cfg.max_grad_norm)  # clip, fused Adam, zero the gradients
             return stats
     rng = run.np_rng
+    act_fn = q_net.act_numpy
+    numpy_update = None
+    if cfg.update == "numpy" and numpy_supports(q_net):  # policylab/fast/dqn.py
+        numpy_update, act_fn = make_numpy_update(cfg, q_net, target, opt)
     steps_per_iter = max(1, cfg.log_interval // N)
     target_every = max(1, cfg.target_network_frequency // N)
     obs = run.env.reset()
@@ -301,7 +318,7 @@ def _train(cfg: Config, run: Run) -> QNetwork:
                                  cfg.exploration_fraction)
             if run.timesteps < cfg.learning_starts:
                 eps = 1.0
-            act = epsilon_greedy(lambda: q_net.act_numpy(obs), eps, n_actions, N, rng)  # noqa: B023
+            act = epsilon_greedy(lambda: act_fn(obs), eps, n_actions, N, rng)  # noqa: B023
             tr = run.env.step(act)
             # next state is the true s_{t+1}; only termination stops bootstrapping
             replay.add(obs, act, tr.rew, tr.final_obs, tr.terminated, tr.truncated)
@@ -309,7 +326,8 @@ def _train(cfg: Config, run: Run) -> QNetwork:
             k = run.timesteps // N  # vector steps so far
             if run.timesteps > cfg.learning_starts:
                 if k % cfg.train_frequency == 0:
-                    total += update(cfg, q_net, target, step, replay, rng)
+                    total += (update(cfg, q_net, target, step, replay, rng)
+                              if numpy_update is None else numpy_update(replay, rng))
                     rounds += 1
                 if k % target_every == 0:
                     update_target(target, q_net, cfg.tau)

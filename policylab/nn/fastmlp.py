@@ -268,12 +268,14 @@ def numpy_layers_forward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
 
 def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
                           grads: Sequence[tuple[np.ndarray, np.ndarray]] | None,
-                          outputs: list[np.ndarray], delta: np.ndarray) -> np.ndarray | None:
+                          outputs: list[np.ndarray], delta: np.ndarray,
+                          input_grad: bool = False) -> np.ndarray | None:
     """:func:`mlp_backward` in NumPy for one network: from ``delta = ∂L/∂y`` ``(B, out_dim)``
     write ∂L/∂W_l = δ_lᵀ h_{l−1} and ∂L/∂b_l = Σ δ_l into ``grads`` (``(∂W (out, in), ∂b)``
     per layer, e.g. views of one flat gradient vector); δ_{l−1} = (δ_l W_l) ⊙ φ'.
     ``grads=None``: no weight gradients (a network read with constant weights); returns
-    ∂L/∂x ``(B, in_dim)`` instead.
+    ∂L/∂x ``(B, in_dim)`` instead. ``input_grad``: both (the input's gradient returned too, for
+    layers below these, e.g. a convolution).
 
     ``outputs`` is the tape of ``numpy_layers_forward(layers, x, outputs=[x])``; tanh layers'
     entries are overwritten (φ' computed in place on them).
@@ -294,6 +296,6 @@ def numpy_layers_backward(layers: Sequence[tuple[np.ndarray, np.ndarray, int]],
             if ones is None:
                 ones = np.ones(delta.shape[0], delta.dtype)
             np.matmul(ones, delta, out=gb)  # Σ_rows δ as a product: ~5× faster than np.sum
-        if i > 0 or grads is None:
+        if i > 0 or grads is None or input_grad:
             delta = delta @ w_t.T
-    return None if grads is not None else delta
+    return None if grads is not None and not input_grad else delta
