@@ -14,6 +14,10 @@ import policylab as pl
 CASES = [
     ("dqn", "CartPole-v1", dict(learning_starts=100, train_frequency=4, gradient_steps=2,
                                 batch_size=16, hidden=(16,), log_interval=100, n_step=2)),
+    # the NumPy update (policylab/fast/dqn.py) with centred RMSprop stepped on torch's state
+    ("dqn", "CartPole-v1", dict(learning_starts=100, train_frequency=2, batch_size=16,
+                                hidden=(16,), log_interval=100, n_step=1, update="numpy",
+                                optimizer="rmsprop", learning_rate=1e-3)),
     ("sac", "Pendulum-v1", dict(learning_starts=100, batch_size=16, hidden=(16,),
                                 log_interval=100)),
     ("td3", "Pendulum-v1", dict(learning_starts=100, batch_size=16, hidden=(16,),
