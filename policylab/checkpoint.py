@@ -42,8 +42,15 @@ def encode_tensors(tensors: Mapping[str, torch.Tensor]) -> bytes:
                     for k, v in tensors.items()})
 
 
+COMPRESS_BYTES = 1 << 16
+"""``.npz`` files holding a uint8 or bool array of at least this size are deflated: stored
+frames (a MinAtar replay's boolean grids: 80 MB for 100,000 transitions) shrink ~50×, floats
+would barely shrink and only cost the time."""
+
+
 def encode_arrays(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """``.npz`` bytes; object arrays are refused so the file never needs pickle."""
+    """``.npz`` bytes (deflated where :data:`COMPRESS_BYTES` says); object arrays are refused so
+    the file never needs pickle. ``np.load`` reads either form."""
     buf = io.BytesIO()
     clean = {}
     for k, v in arrays.items():
@@ -51,7 +58,9 @@ def encode_arrays(arrays: Mapping[str, np.ndarray]) -> bytes:
         if a.dtype == object:
             raise TypeError(f"array {k!r} has dtype object and cannot be saved without pickle")
         clean[k] = a
-    np.savez(buf, **clean)
+    frames = any(a.dtype in (np.uint8, np.bool_) and a.nbytes >= COMPRESS_BYTES
+                 for a in clean.values())
+    (np.savez_compressed if frames else np.savez)(buf, **clean)
     return buf.getvalue()
 
 

@@ -271,9 +271,13 @@ def _train(cfg: Config, run: Run) -> QNetwork:
     N, n_actions = run.num_envs, int(run.action_space.n)
     # Atari frame stacks: each frame stored once (policylab.data.frame_replay)
     frames = isinstance(run.env.unwrapped, AtariVecEnv)
+    # other image observations (MinAtar's grids) in their own bytes for the CNN, which converts
+    # them exactly: a quarter of float32's memory and checkpoint
+    own = (isinstance(q_net, CNNQNetwork) and not frames
+           and np.dtype(run.observation_space.dtype) == np.uint8)
     replay = (FrameReplay if frames else ReplayBuffer).for_spaces(
         cfg.buffer_size, N, run.observation_space, run.action_space, n_step=cfg.n_step,
-        gamma=cfg.gamma)
+        gamma=cfg.gamma, **({"obs_dtype": np.uint8} if own else {}))
     if frames and run.run_dir is not None:
         replay.checkpoint_dir = run.run_dir / "replay"
     run.track(policy=q_net, target=target, optimizer=opt,

@@ -52,16 +52,19 @@ class ReplayBuffer:
     Args:
         capacity: transitions kept (rounded up to a multiple of ``num_envs``).
         num_envs: copies written per :meth:`add`.
-        obs_shape: per-copy observation shape (stored float32).
+        obs_shape: per-copy observation shape.
         act_shape: per-copy action shape, ``()`` for Discrete.
         act_dtype: ``np.int64`` for Discrete, ``np.float32`` for Box.
         n_step: horizon n of the returns a sample carries (1: plain one-step transitions).
         gamma: discount γ used for n-step returns and ``discount``.
+        obs_dtype: how observations are stored: float32, or an image space's own uint8 for a
+            network that converts its input (a CNN: a quarter of the memory, the same values,
+            since a byte's float is exact).
     """
 
     def __init__(self, capacity: int, num_envs: int, obs_shape: tuple[int, ...],
                  act_shape: tuple[int, ...] = (), act_dtype: Any = np.int64, *,
-                 n_step: int = 1, gamma: float = 0.99) -> None:
+                 n_step: int = 1, gamma: float = 0.99, obs_dtype: Any = np.float32) -> None:
         if capacity < 1 or num_envs < 1 or n_step < 1:
             raise ValueError("capacity, num_envs and n_step must be >= 1")
         self.num_envs = int(num_envs)
@@ -69,8 +72,8 @@ class ReplayBuffer:
         self.capacity = self.rows * self.num_envs
         self.n_step, self.gamma = int(n_step), float(gamma)
         T, N = self.rows, self.num_envs
-        self.obs = np.zeros((T, N, *obs_shape), dtype=np.float32)  # (T, N, *obs_shape)
-        self.next_obs = np.zeros((T, N, *obs_shape), dtype=np.float32)  # (T, N, *obs_shape)
+        self.obs = np.zeros((T, N, *obs_shape), dtype=obs_dtype)  # (T, N, *obs_shape)
+        self.next_obs = np.zeros((T, N, *obs_shape), dtype=obs_dtype)  # (T, N, *obs_shape)
         self.act = np.zeros((T, N, *act_shape), dtype=act_dtype)  # (T, N, *act_shape)
         self.rew = np.zeros((T, N), dtype=np.float32)  # (T, N)
         self.terminated = np.zeros((T, N), dtype=np.float32)  # (T, N) 1.0 = no bootstrap

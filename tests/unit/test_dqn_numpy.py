@@ -195,3 +195,37 @@ def test_numpy_rmsprop_is_torchs_centred_rmsprop():
                                        rtol=1e-5, atol=1e-6)
     assert numpy_rmsprop(torch.optim.RMSprop(nets[0].parameters(), momentum=0.9)) is None
     assert numpy_rmsprop(dqn.adam(nets[0].parameters(), 1e-3)) is None
+
+
+@pytest.mark.parametrize("update", ["torch", "numpy"])
+def test_minatar_replay_stores_bytes_with_the_same_training_numbers(monkeypatch, tmp_path,
+                                                                    update):
+    """MinAtar's grids stay uint8 in DQN's replay (a quarter of float32's memory, a deflated
+    checkpoint) and train to the same parameters bit for bit as float32 copies did."""
+    pytest.importorskip("minatar")
+    made: list[ReplayBuffer] = []
+    real = ReplayBuffer.for_spaces.__func__
+
+    def spy(cls, *args, **kwargs):
+        made.append(real(cls, *args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(ReplayBuffer, "for_spaces", classmethod(spy))
+    kw = dict(preset="minatar-dqn", total_timesteps=1_500, learning_starts=500, seed=0,
+              update=update, buffer_size=2_000)
+    byte = pl.train("dqn", "MinAtar/Breakout-v1", run_dir=tmp_path / "r", checkpoint_every=1,
+                    **kw)
+    assert made[0].obs.dtype == made[0].next_obs.dtype == np.uint8
+    with monkeypatch.context() as m:
+        m.setattr(ReplayBuffer, "for_spaces", classmethod(
+            lambda cls, *a, **k: spy(cls, *a, **{x: v for x, v in k.items() if x != "obs_dtype"})))
+        wide = pl.train("dqn", "MinAtar/Breakout-v1", **kw)
+    assert made[1].obs.dtype == np.float32
+    assert made[1].obs.nbytes == 4 * made[0].obs.nbytes
+    for (k, v), w in zip(byte.policy.state_dict().items(), wide.policy.state_dict().values(),
+                         strict=True):
+        assert torch.equal(v, w), k
+    # the checkpoint's replay is deflated: 1,500 transitions of 2 x 400 bytes, mostly zeros
+    npz = tmp_path / "r" / "checkpoint" / "replay.npz"
+    assert npz.stat().st_size < 1_500 * 800 / 5
+    assert np.load(npz)["a0"].dtype == np.uint8
