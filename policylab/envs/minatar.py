@@ -71,6 +71,55 @@ class MinAtarEnv(gym.Env):
         reward, terminal = self.game.act(self.action_set[int(action)])
         return self._obs(), float(reward), bool(terminal), False, {}
 
+    # ------------------------------------------------------------------ exact state
+    # the game's and the sticky-action wrapper's attributes, all plain numbers, lists, arrays
+    # and NumPy RandomStates: ``channels`` and ``action_map`` are constants of the game
+    _CONSTANT = frozenset({"channels", "action_map", "env", "env_name", "n_channels",
+                           "visualized", "closed"})
+
+    def get_state_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The game's exact state (for a resumed run): arrays and JSON-able rest, generator
+        states included; :meth:`set_state_arrays` restores it."""
+        arrays: dict[str, np.ndarray] = {}
+        meta: dict[str, Any] = {}
+        for part, obj in (("game", self.game.env), ("env", self.game)):
+            fields = {}
+            for k, v in vars(obj).items():
+                if k in self._CONSTANT:
+                    continue
+                if isinstance(v, np.ndarray):
+                    arrays[f"{part}.{k}"] = v.copy()
+                elif isinstance(v, np.random.RandomState):
+                    name, keys, pos, has_gauss, cached = v.get_state()
+                    arrays[f"{part}.{k}.keys"] = keys.copy()
+                    fields[k] = {"random_state": [name, int(pos), int(has_gauss), float(cached)]}
+                else:
+                    fields[k] = _plain(v)
+            meta[part] = fields
+        # Environment.seed() hands its generator to the game: one stream for sticky actions
+        # and spawns, which a restore must share again
+        meta["shared_random"] = self.game.env.random is self.game.random
+        return arrays, meta
+
+    def set_state_arrays(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """Restore what :meth:`get_state_arrays` returned."""
+        for part, obj in (("game", self.game.env), ("env", self.game)):
+            for k, v in meta[part].items():
+                if isinstance(v, dict) and "random_state" in v:
+                    name, pos, has_gauss, cached = v["random_state"]
+                    getattr(obj, k).set_state((name, np.asarray(arrays[f"{part}.{k}.keys"],
+                                                                 np.uint32),
+                                               pos, has_gauss, cached))
+                else:
+                    setattr(obj, k, _from_plain(v, getattr(obj, k, None)))
+            prefix = f"{part}."
+            for key, a in arrays.items():
+                name = key[len(prefix):]
+                if key.startswith(prefix) and not name.endswith(".keys"):
+                    setattr(obj, name, np.array(a))
+        if meta.get("shared_random"):
+            self.game.env.random = self.game.random
+
     def render(self) -> np.ndarray | None:
         """An ``(10·s, 10·s, 3)`` uint8 picture, one colour per channel (s = 16)."""
         if self.render_mode != "rgb_array":
@@ -84,6 +133,31 @@ class MinAtarEnv(gym.Env):
         for k in range(c):  # later channels draw over earlier ones
             img[state[..., k]] = palette[k]
         return np.kron((img * 255).astype(np.uint8), np.ones((16, 16, 1), np.uint8))
+
+
+def _plain(v: Any) -> Any:
+    """A game attribute as JSON: numbers, bools, None and (nested) lists of them."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    if v is None or isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple)):
+        return {"list": [_plain(x) for x in v]} if isinstance(v, tuple) else [_plain(x) for x in v]
+    raise EnvError(f"MinAtar state attribute of type {type(v).__name__} cannot be saved; "
+                   "checkpoint without the env state (a resumed run then starts fresh episodes)")
+
+
+def _from_plain(v: Any, current: Any) -> Any:
+    """Inverse of :func:`_plain` (tuples were saved as ``{"list": [...]}``)."""
+    if isinstance(v, dict) and "list" in v:
+        return tuple(_from_plain(x, None) for x in v["list"])
+    if isinstance(v, list):
+        return [_from_plain(x, None) for x in v]
+    return v
 
 
 def register_minatar_envs() -> None:

@@ -88,6 +88,12 @@ class NativeBackend:
         self.env.close()
 
 
+STATELESS_WRAPPERS: tuple[type, ...] = (gym.wrappers.OrderEnforcing,
+                                         gym.wrappers.PassiveEnvChecker)
+"""Wrappers ``gymnasium.make`` adds that keep no state a resumed run needs beyond "reset has
+been called" (set on restore), so the env's own ``get_state_arrays`` is then its whole state."""
+
+
 class SyncBackend:
     """``gymnasium.vector.SyncVectorEnv`` in SAME_STEP mode over ready-made single envs."""
 
@@ -117,14 +123,54 @@ class SyncBackend:
                 final_obs[i] = infos["final_obs"][i]
         return obs, rew, terminated, truncated, final_obs
 
-    def get_state(self) -> None:
-        return None  # arbitrary Python envs cannot be snapshotted exactly
+    def _exporters(self) -> list[Any] | None:
+        """Each copy's unwrapped env where all of them export their state exactly
+        (``get_state_arrays`` / ``set_state_arrays``, e.g. MinAtar's games) behind wrappers that
+        hold none (Gymnasium's order and passive checks), else None."""
+        out = []
+        for env in self.env.envs:
+            e = env
+            while isinstance(e, gym.Wrapper):
+                if not isinstance(e, STATELESS_WRAPPERS):
+                    return None
+                e = e.env
+            if not (hasattr(e, "get_state_arrays") and hasattr(e, "set_state_arrays")):
+                return None
+            out.append(e)
+        return out
+
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+        """Every copy's exact state where the envs can give it (``"<i>/<name>"`` arrays), else
+        None: arbitrary Python envs cannot be snapshotted exactly."""
+        envs = self._exporters()
+        if envs is None:
+            return None
+        arrays: dict[str, np.ndarray] = {}
+        metas = []
+        for i, e in enumerate(envs):
+            a, m = e.get_state_arrays()
+            arrays.update({f"{i}/{k}": v for k, v in a.items()})
+            metas.append(m)
+        return arrays, {"copies": metas}
 
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-        raise EnvError(
-            "this vector env wraps arbitrary Gymnasium envs and cannot restore a saved state; "
-            "resume with a native env, or restart the environment from a fresh reset"
-        )
+        envs = self._exporters()
+        if envs is None or len(meta.get("copies", ())) != len(envs):
+            raise EnvError(
+                "this vector env wraps arbitrary Gymnasium envs and cannot restore a saved "
+                "state; resume with a native env, or restart the environment from a fresh reset"
+            )
+        for env in self.env.envs:  # a restored env has been reset, as far as the checks go
+            while isinstance(env, gym.Wrapper):
+                if isinstance(env, gym.wrappers.OrderEnforcing):
+                    env._has_reset = True
+                elif isinstance(env, gym.wrappers.PassiveEnvChecker):  # ran in the saved run
+                    env.checked_reset = env.checked_step = env.checked_data_reuse = True
+                env = env.env
+        for i, (e, m) in enumerate(zip(envs, meta["copies"], strict=True)):
+            pre = f"{i}/"
+            e.set_state_arrays({k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)},
+                               m)
 
     def close(self) -> None:
         self.env.close()
