@@ -1,6 +1,7 @@
 # DQN on MinAtar as Young & Tian 2019 ran it (arXiv:1903.03176; the repo's examples/dqn.py).
 # MinAtar has no frame skip: a frame is a step. Difference that remains: policylab's epsilon
 # decays from step 0, examples/dqn.py's from the end of the replay start (5,000 steps later).
+# examples/dqn.py acts with all six actions (env.num_actions()): the MinAtar/<Game>-v0 ids.
 description: >-
   Young & Tian 2019's MinAtar DQN: the MinAtar CNN (16 3x3 filters, 128 units), replay
   100,000, minibatch 32, target network every 1,000 frames, an update every frame, centred
