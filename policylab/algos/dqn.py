@@ -38,7 +38,7 @@ from policylab.envs import atari
 from policylab.envs.atari import AtariVecEnv
 from policylab.envs.spaces import obs_dim
 from policylab.explore import epsilon_greedy, linear_epsilon
-from policylab.fast.dqn import choose_step, make_numpy_update, numpy_supports
+from policylab.fast.dqn import choose_step
 from policylab.nn.cnn import CNNQNetwork, use_cnn
 from policylab.nn.qnets import QNetwork, adam, adam_step, flush_denormal, polyak
 from policylab.registry import register
@@ -285,9 +285,13 @@ def _train(cfg: Config, run: Run) -> QNetwork:
     atari.configure(run.env, cfg)  # clip_reward, terminal_on_life_loss (Atari ids only)
     loss_fn = partial(dqn_loss, kind=cfg.loss)
     K = steps_per_call(cfg)
-    # the compiled and the closed-form steps live in policylab/fast/dqn.py (None: neither fits)
+    # the compiled, the closed-form and the NumPy paths live in policylab/fast/dqn.py (None: none
+    # fits)
     fast = choose_step(q_net, opt, cfg, partial(dqn_loss_at, kind=cfg.loss) if K > 1 else loss_fn,
-                       K)
+                       K, target)
+    act_fn, numpy_update = q_net.act_numpy, None
+    if isinstance(fast, tuple):  # update='numpy': whole rounds and the acting pass in NumPy
+        (numpy_update, act_fn), fast = fast, None
     if fast is not None:
         step = fast
     elif cfg.optimizer == "rmsprop":
@@ -305,10 +309,6 @@ def _train(cfg: Config, run: Run) -> QNetwork:
             adam_step(opt, cfg.max_grad_norm)  # clip, fused Adam, zero the gradients
             return stats
     rng = run.np_rng
-    act_fn = q_net.act_numpy
-    numpy_update = None
-    if cfg.update == "numpy" and numpy_supports(q_net):  # policylab/fast/dqn.py
-        numpy_update, act_fn = make_numpy_update(cfg, q_net, target, opt)
     steps_per_iter = max(1, cfg.log_interval // N)
     target_every = max(1, cfg.target_network_frequency // N)
     obs = run.env.reset()

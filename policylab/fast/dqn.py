@@ -47,15 +47,29 @@ def dqn_loss_grad(q: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
     return grad, torch.stack([loss, q_sa.mean()])
 
 
-def choose_step(q_net: torch.nn.Module, opt: torch.optim.Optimizer, cfg: Config, loss_fn,
-                steps_per_call: int = 1) -> Step | None:
-    """A faster Adam train step ``step(obs, act, y) -> stats`` for ``q_net``, or None where
-    none fits (then the algorithm file's eager autograd step runs).
+class NumpyRound(NamedTuple):
+    """``update='numpy'``'s replacements (:func:`make_numpy_update`): a whole round of updates
+    ``update(replay, rng) -> summed STATS`` and the acting loop's ``act(obs) -> greedy
+    actions``."""
 
-    ``cfg.compile``: :func:`policylab.optim.fused.make_train_step` on ``loss_fn`` (taking
-    ``steps_per_call`` minibatches per call); a plain-MLP :class:`QNetwork` (no dueling head):
+    update: Callable[..., Tensor]
+    act: Callable[[np.ndarray], np.ndarray]
+
+
+def choose_step(q_net: torch.nn.Module, opt: torch.optim.Optimizer, cfg: Config, loss_fn,
+                steps_per_call: int = 1, target: torch.nn.Module | None = None
+                ) -> Step | NumpyRound | None:
+    """A faster train step ``step(obs, act, y) -> stats`` for ``q_net``, a :class:`NumpyRound`,
+    or None where none fits (then the algorithm file's eager autograd step runs).
+
+    ``cfg.update == 'numpy'`` where :func:`numpy_supports` (and ``target`` is given): the
+    rounds in NumPy, :func:`make_numpy_update`. With Adam, ``cfg.compile``:
+    :func:`policylab.optim.fused.make_train_step` on ``loss_fn`` (taking ``steps_per_call``
+    minibatches per call); a plain-MLP :class:`QNetwork` (no dueling head):
     :func:`dqn_loss_grad` and :func:`policylab.nn.fastmlp.mlp_backward`, no autograd.
     """
+    if cfg.update == "numpy" and target is not None and numpy_supports(q_net):
+        return NumpyRound(*make_numpy_update(cfg, q_net, target, opt))
     if cfg.optimizer != "adam":
         return None
     if cfg.compile:
