@@ -5,6 +5,7 @@ the parameters of an uninterrupted one."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 
 import pytest
 import torch
@@ -18,6 +19,12 @@ CASES = [
     ("dqn", "CartPole-v1", dict(learning_starts=100, train_frequency=2, batch_size=16,
                                 hidden=(16,), log_interval=100, n_step=1, update="numpy",
                                 optimizer="rmsprop", learning_rate=1e-3)),
+    # MinAtar: the games' exact state is in the checkpoint (policylab/envs/minatar.py)
+    pytest.param("dqn", "MinAtar/Breakout-v0",
+                 dict(preset="minatar-dqn", learning_starts=100, buffer_size=2_000,
+                      log_interval=100, update="numpy"),
+                 marks=pytest.mark.skipif(importlib.util.find_spec("minatar") is None,
+                                          reason="minatar is not installed")),
     ("sac", "Pendulum-v1", dict(learning_starts=100, batch_size=16, hidden=(16,),
                                 log_interval=100)),
     ("td3", "Pendulum-v1", dict(learning_starts=100, batch_size=16, hidden=(16,),

@@ -1,19 +1,16 @@
 """MinAtar's games export their exact state (policylab/envs/minatar.py): a copy restored from a
 saved state — through JSON and ``.npz``, as a checkpoint stores it — plays on identically, sticky
-actions and spawns included; and a DQN run on MinAtar resumes to an uninterrupted run's
-parameters."""
+actions and spawns included (a DQN run on MinAtar resuming to an uninterrupted run's parameters
+is a case of tests/determinism/test_resume_offpolicy.py)."""
 
 from __future__ import annotations
 
 import io
 import json
-import warnings
 
 import numpy as np
 import pytest
-import torch
 
-import policylab as pl
 from policylab.envs import make_vec
 from policylab.envs.minatar import GAMES
 
@@ -58,25 +55,3 @@ def test_a_restored_vector_env_plays_on_identically(game):
     f_out = [fresh.step(a).obs.copy() for a in acts]
     assert any(not np.array_equal(x, y) for x, (y, _) in zip(f_out, a_out, strict=True))
 
-
-def test_dqn_on_minatar_resumes_to_the_uninterrupted_parameters(tmp_path):
-    kw = dict(preset="minatar-dqn", total_timesteps=1_200, learning_starts=300, seed=0,
-              update="numpy", buffer_size=2_000, log_interval=200)
-    full = pl.train("dqn", "MinAtar/Breakout-v1", **kw)
-
-    class Kill(Exception):
-        pass
-
-    def kill_at_4(run):
-        if run.iteration == 4:
-            raise Kill
-
-    with pytest.raises(Kill):
-        pl.train("dqn", "MinAtar/Breakout-v1", run_dir=tmp_path / "r", checkpoint_every=3,
-                 callback=kill_at_4, **kw)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # no "could not export its state"
-        resumed = pl.train("dqn", resume=tmp_path / "r", total_timesteps=1_200)
-    for (k, v), w in zip(full.policy.state_dict().items(), resumed.policy.state_dict().values(),
-                         strict=True):
-        assert torch.equal(v, w), k
