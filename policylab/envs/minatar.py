@@ -111,7 +111,7 @@ class MinAtarEnv(gym.Env):
                                                                  np.uint32),
                                                pos, has_gauss, cached))
                 else:
-                    setattr(obj, k, _from_plain(v, getattr(obj, k, None)))
+                    setattr(obj, k, _from_plain(v))
             prefix = f"{part}."
             for key, a in arrays.items():
                 name = key[len(prefix):]
@@ -151,12 +151,12 @@ def _plain(v: Any) -> Any:
                    "checkpoint without the env state (a resumed run then starts fresh episodes)")
 
 
-def _from_plain(v: Any, current: Any) -> Any:
+def _from_plain(v: Any) -> Any:
     """Inverse of :func:`_plain` (tuples were saved as ``{"list": [...]}``)."""
     if isinstance(v, dict) and "list" in v:
-        return tuple(_from_plain(x, None) for x in v["list"])
+        return tuple(_from_plain(x) for x in v["list"])
     if isinstance(v, list):
-        return [_from_plain(x, None) for x in v]
+        return [_from_plain(x) for x in v]
     return v
 
 

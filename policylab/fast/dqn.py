@@ -47,15 +47,6 @@ def dqn_loss_grad(q: Tensor, act: Tensor, y: Tensor, *, kind: str = "huber"
     return grad, torch.stack([loss, q_sa.mean()])
 
 
-class NumpyRound(NamedTuple):
-    """``update='numpy'``'s replacements (:func:`make_numpy_update`): a whole round of updates
-    ``update(replay, rng) -> summed STATS`` and the acting loop's ``act(obs) -> greedy
-    actions``."""
-
-    update: Callable[..., Tensor]
-    act: Callable[[np.ndarray], np.ndarray]
-
-
 def choose_step(q_net: torch.nn.Module, opt: torch.optim.Optimizer, cfg: Config, loss_fn,
                 steps_per_call: int = 1, target: torch.nn.Module | None = None
                 ) -> Step | NumpyRound | None:
@@ -69,7 +60,7 @@ def choose_step(q_net: torch.nn.Module, opt: torch.optim.Optimizer, cfg: Config,
     :func:`dqn_loss_grad` and :func:`policylab.nn.fastmlp.mlp_backward`, no autograd.
     """
     if cfg.update == "numpy" and target is not None and numpy_supports(q_net):
-        return NumpyRound(*make_numpy_update(cfg, q_net, target, opt))
+        return make_numpy_update(cfg, q_net, target, opt)
     if cfg.optimizer != "adam":
         return None
     if cfg.compile:
@@ -297,10 +288,18 @@ def numpy_rmsprop(opt: torch.optim.Optimizer) -> Callable[[list[tuple[Tensor, np
     return step
 
 
+class NumpyRound(NamedTuple):
+    """``update='numpy'``'s replacements (:func:`make_numpy_update`): a whole round of updates
+    ``update(replay, rng) -> summed STATS`` and the acting loop's ``act(obs) -> greedy
+    actions``."""
+
+    update: Callable[..., Tensor]
+    act: Callable[[np.ndarray], np.ndarray]
+
+
 def make_numpy_update(cfg: Config, q_net: torch.nn.Module, target: torch.nn.Module,
-                      opt: torch.optim.Optimizer) -> tuple[Callable[..., Tensor],
-                                                           Callable[[np.ndarray], np.ndarray]]:
-    """(``update(replay, rng) -> summed STATS (2,)``, ``act(obs) -> greedy actions``): one
+                      opt: torch.optim.Optimizer) -> NumpyRound:
+    """``NumpyRound(update(replay, rng) -> summed STATS (2,), act(obs) -> greedy actions)``: one
     round of :func:`policylab.algos.dqn.update` — the same minibatch draw, targets, loss and
     optimizer step — with the passes in NumPy, and the greedy action of the acting loop.
 
@@ -374,4 +373,4 @@ def make_numpy_update(cfg: Config, q_net: torch.nn.Module, target: torch.nn.Modu
             total += (loss, q_mean)
         return torch.tensor(total, dtype=torch.float32)
 
-    return update, act
+    return NumpyRound(update, act)
